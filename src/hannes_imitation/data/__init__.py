@@ -1,0 +1,1 @@
+"""The data layer: dataset stores (training format), raw recordings, merge with time alignment."""

@@ -1,0 +1,62 @@
+"""The paper's experimental vocabulary: scenarios and the YCB object sets.
+
+Scenario names are what users type; `STORED_SCENARIO` maps them to the labels the authors'
+tools write into `attrs['label'][i]['scenario']` (the handover is stored as ``'-'``).
+"""
+
+from __future__ import annotations
+
+from .errors import HannesError
+
+SCENARIOS: tuple[str, ...] = ("table", "shelf", "handover")
+STORED_SCENARIO: dict[str, str] = {"table": "table", "shelf": "shelf", "handover": "-"}
+SCENARIO_FROM_STORED: dict[str, str] = {v: k for k, v in STORED_SCENARIO.items()}
+SCENARIO_TITLE: dict[str, str] = {
+    "table": "Table Grasp (#1)",
+    "shelf": "Shelf Grasp (#2)",
+    "handover": "Human-to-Hannes Handover (#3)",
+}
+
+#: The 15 training objects of the HannesImitationDataset, by YCB id.
+SEEN_OBJECTS: tuple[str, ...] = (
+    "004_sugar_box",
+    "008_pudding_box",
+    "009_gelatin_box",
+    "013_apple",
+    "016_pear",
+    "017_orange",
+    "019_pitcher_base",
+    "021_bleach_cleanser",
+    "024_bowl",
+    "035_power_drill",
+    "044_flat_screwdriver",
+    "056_tennis_ball",
+    "061_foam_brick",
+    "065-b_cups",
+    "065-g_cups",
+)
+#: The 5 objects held out of training.
+UNSEEN_OBJECTS: tuple[str, ...] = (
+    "006_mustard_bottle",
+    "010_potted_meat_can",
+    "011_banana",
+    "025_mug",
+    "055_baseball",
+)
+OBJECT_SETS: dict[str, tuple[str, ...]] = {
+    "seen": SEEN_OBJECTS,
+    "train": SEEN_OBJECTS,
+    "unseen": UNSEEN_OBJECTS,
+    "all": SEEN_OBJECTS + UNSEEN_OBJECTS,
+}
+
+
+def scenario_of_label(label: dict) -> str:
+    """User-facing scenario name of an episode label (raises on an unknown stored value)."""
+    stored = label.get("scenario")
+    if stored not in SCENARIO_FROM_STORED:
+        raise HannesError(
+            f"unknown scenario {stored!r}; stored scenarios are "
+            + ", ".join(repr(s) for s in SCENARIO_FROM_STORED)
+        )
+    return SCENARIO_FROM_STORED[stored]
