@@ -147,7 +147,7 @@ def _committed_episodes(ends: np.ndarray, labels: list, check: StoreCheck) -> in
                 f"label count {len(labels)} ≠ episode count {len(ends)} "
                 f"(attrs['{LABEL_ATTR}'] vs {META_GROUP}/{EPISODE_ENDS})"
             )
-        return min(len(labels), len(ends))
+        return len(ends)
     if len(labels) > len(ends):
         check.problems.append(
             f"label count {len(labels)} > episode count {len(ends)} "

@@ -1,0 +1,87 @@
+"""Training windows (padding at episode edges) and the episode split (order independence)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hannes_imitation.data.store import DatasetStore
+from hannes_imitation.data.windows import (
+    EpisodeSplit,
+    WindowDataset,
+    dataset_fingerprint,
+    episode_identities,
+    episode_windows,
+    split_episodes,
+    window_starts,
+)
+from hannes_imitation.errors import HannesError
+from tiny_store import tiny_episode, write_tiny_store
+
+
+def test_window_starts_pad_before_to_minus_one_and_after_ta_minus_one():
+    starts = window_starts(20, obs_steps=2, horizon=8, action_steps=4)
+    assert starts[0] == -1 and starts[-1] == 20 - 8 + 3
+    assert len(starts) == 20 - 3  # the authors' L - 3 windows per episode
+
+
+def test_windows_at_episode_edges_repeat_the_edge_steps(tmp_path):
+    store = DatasetStore(write_tiny_store(tmp_path / "s.zarr", n_episodes=2, length=10))
+    windows = episode_windows(store, [1], 2, 8, 4)
+    data = WindowDataset(store.path, windows, obs_steps=2, horizon=8)
+    episode, _ = tiny_episode(1, 10)
+    hand = episode["ref_move_hand"]
+
+    first, last = data[0], data[len(data) - 1]
+    assert first["actions"].shape == (8, 3) and first["images"].shape == (2, 3, 96, 128)
+    # First window starts one step before the episode: step 0 is repeated.
+    np.testing.assert_allclose(first["actions"][:, 0], hand[[0, 0, 1, 2, 3, 4, 5, 6]])
+    np.testing.assert_array_equal(first["images"][0], first["images"][1])
+    # Last window: its newest observation is the last step, the future repeats it.
+    np.testing.assert_allclose(last["actions"][:, 0], hand[[5, 6, 7, 8, 9, 9, 9, 9]])
+    executed = last["actions"][1:5, 0]
+    np.testing.assert_allclose(executed, hand[[6, 7, 8, 9]])
+    expected_image = np.moveaxis(episode["image_in_hand"][6], -1, 0)
+    np.testing.assert_array_equal(last["images"][1].numpy(), expected_image)
+    assert (windows[:, 0] == 1).all()
+
+
+def test_split_is_the_same_whatever_the_write_order(tmp_path):
+    n = 10
+    forward = DatasetStore(write_tiny_store(tmp_path / "a.zarr", n_episodes=n))
+    order = np.random.default_rng(3).permutation(n).tolist()
+    shuffled = DatasetStore(write_tiny_store(tmp_path / "b.zarr", n_episodes=n, order=order))
+
+    def val_objects(store):
+        split = split_episodes(episode_identities(store), val_ratio=0.2, seed=72)
+        return sorted(store.labels[e]["object"] for e in split.val)
+
+    assert val_objects(forward) == val_objects(shuffled)
+    assert len(val_objects(forward)) == 2
+    ids_a, ids_b = episode_identities(forward), episode_identities(shuffled)
+    assert dataset_fingerprint(ids_a) == dataset_fingerprint(ids_b)
+
+
+def test_saved_split_is_found_again_in_a_reordered_store(tmp_path):
+    forward = DatasetStore(write_tiny_store(tmp_path / "a.zarr", n_episodes=6))
+    ids = episode_identities(forward)
+    split = split_episodes(ids, 0.2, seed=5)
+    split.save(tmp_path / "split.json", forward, ids)
+    assert json.loads((tmp_path / "split.json").read_text())["val"][0]["label"]["source"] == "tiny"
+
+    reordered = DatasetStore(
+        write_tiny_store(tmp_path / "b.zarr", n_episodes=6, order=[5, 4, 3, 2, 1, 0])
+    )
+    loaded = EpisodeSplit.load(tmp_path / "split.json", episode_identities(reordered))
+    assert sorted(reordered.labels[e]["object"] for e in loaded.val) == sorted(
+        forward.labels[e]["object"] for e in split.val
+    )
+
+    other = DatasetStore(write_tiny_store(tmp_path / "c.zarr", n_episodes=3))
+    with pytest.raises(HannesError, match="not the dataset"):
+        EpisodeSplit.load(tmp_path / "split.json", episode_identities(other))
+
+
+def test_split_needs_two_episodes():
+    with pytest.raises(HannesError, match="at least 2"):
+        split_episodes(["only"], 0.2, 0)
