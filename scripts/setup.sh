@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs everything hannes-imitation and its tests need on a fresh Debian machine:
-#   .venv/        the project (editable) with its dev tools
+#   .venv/        the project (editable) with its dev tools and the policy's (torch, diffusers)
 #   .venv-zarr2/  zarr-python 2.x alone, used by the tests to prove the stores the project
 #                 writes open with the authors' zarr version (and vice versa)
 # Safe to run again; it only adds what is missing.
@@ -12,7 +12,9 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -e ".[dev]"
+# torch first, pinned: the build on this machine's disk (a later range would pull a multi-GB one).
+.venv/bin/python -m pip install --quiet torch==2.14.1 torchvision==0.29.1
+.venv/bin/python -m pip install --quiet -e ".[dev,policy]"
 
 if [ ! -x .venv-zarr2/bin/python ]; then
   "$PYTHON" -m venv .venv-zarr2

@@ -39,8 +39,12 @@ def episode_windows(
     """(N, 2) int array of (episode, start) for every window of the given episodes."""
     lengths = store.episode_lengths
     parts = [
-        np.stack(np.broadcast_arrays(e, window_starts(int(lengths[e]), obs_steps, horizon,
-                                                      action_steps)), axis=1)
+        np.stack(
+            np.broadcast_arrays(
+                e, window_starts(int(lengths[e]), obs_steps, horizon, action_steps)
+            ),
+            axis=1,
+        )
         for e in episodes
     ]
     return np.concatenate(parts) if parts else np.zeros((0, 2), dtype=np.int64)
@@ -128,9 +132,7 @@ class WindowDataset(Dataset):
     Items: ``images`` (To, 3, H, W) uint8, ``encoders`` (To, 2) and ``actions`` (horizon, 3)
     float32 in stored units. The store is opened lazily in each worker process."""
 
-    def __init__(
-        self, store_path: str | Path, windows: np.ndarray, obs_steps: int, horizon: int
-    ):
+    def __init__(self, store_path: str | Path, windows: np.ndarray, obs_steps: int, horizon: int):
         self.store_path = Path(store_path)
         self.windows = np.asarray(windows, dtype=np.int64)
         self.obs_steps, self.horizon = obs_steps, horizon

@@ -1,0 +1,243 @@
+"""The policy's one configuration: model, diffusion and training settings as plain data.
+
+Defaults are the paper's values (Sec. III-C; seed-spec 2). Where the authors' code differs the
+code's choice is an option: ``batch_size=128``, ``vision_norm="batch"``. The config is validated
+on construction and saved as JSON beside every checkpoint, so a run is described by one file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass
+from typing import Any
+
+from ..device import CAMERA
+from ..errors import HannesError
+
+VISION_NORMS = ("group", "batch")
+SAMPLERS = ("ddpm", "ddim")
+PRECISIONS = ("no", "bf16")
+BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
+PREDICTION_TYPES = ("epsilon", "sample")
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    # Horizons: observe To steps, predict Tp, execute Ta starting at index To-1.
+    obs_steps: int = 2
+    horizon: int = 8
+    action_steps: int = 4
+    # Vision: ResNet-18 from scratch on images of `image_shape` (H, W); stored frames of another
+    # size are resized. `crop_shape` enables random crops in training (centre crop at inference).
+    image_shape: tuple[int, int] = (CAMERA.policy_height, CAMERA.policy_width)
+    vision_norm: str = "group"
+    crop_shape: tuple[int, int] | None = None
+    # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
+    down_dims: tuple[int, ...] = (32, 64)
+    kernel_size: int = 3
+    n_groups: int = 8
+    step_embed_dim: int = 32
+    cond_predict_scale: bool = True
+    # Diffusion (diffusers schedulers).
+    num_train_timesteps: int = 10
+    num_inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    prediction_type: str = "epsilon"
+    sampler: str = "ddpm"
+    # Training.
+    batch_size: int = 256
+    epochs: int = 100
+    lr: float = 1e-4
+    weight_decay: float = 2e-4
+    warmup_steps: int = 500
+    val_ratio: float = 0.2
+    split_seed: int = 72
+    seed: int = 0
+    ema: bool = False
+    ema_power: float = 0.75
+    mixed_precision: str = "no"
+    grad_clip: float | None = None
+    num_workers: int = 4
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _coerce(f.name, getattr(self, f.name)))
+        problems = self._problems()
+        if problems:
+            raise HannesError("invalid policy config: " + "; ".join(problems))
+
+    def _problems(self) -> list[str]:
+        p = []
+        positive = ("obs_steps", "horizon", "action_steps", "kernel_size", "n_groups")
+        positive += ("step_embed_dim", "num_train_timesteps", "num_inference_steps")
+        positive += ("batch_size", "epochs")
+        p += [f"{name} must be >= 1" for name in positive if getattr(self, name) < 1]
+        if self.obs_steps - 1 + self.action_steps > self.horizon:
+            p.append(
+                f"obs_steps - 1 + action_steps ({self.obs_steps - 1 + self.action_steps}) must "
+                f"not exceed horizon ({self.horizon}): the executed actions must be predicted"
+            )
+        factor = 2 ** (len(self.down_dims) - 1)
+        if not self.down_dims:
+            p.append("down_dims must not be empty")
+        elif self.horizon % factor:
+            p.append(
+                f"horizon {self.horizon} must be divisible by {factor}: the U-Net halves the "
+                f"time axis {len(self.down_dims) - 1} time(s)"
+            )
+        if any(d % self.n_groups for d in self.down_dims):
+            p.append(f"every down_dims entry must be divisible by n_groups={self.n_groups}")
+        if self.kernel_size % 2 == 0:
+            p.append("kernel_size must be odd (same-length convolutions)")
+        if self.step_embed_dim % 2:
+            p.append("step_embed_dim must be even (sine and cosine halves)")
+        if min(self.image_shape) < 16:
+            p.append("image_shape must be at least 16x16")
+        if self.crop_shape is not None and (
+            self.crop_shape[0] > self.image_shape[0] or self.crop_shape[1] > self.image_shape[1]
+        ):
+            p.append(f"crop_shape {self.crop_shape} must fit in image_shape {self.image_shape}")
+        if self.num_inference_steps > self.num_train_timesteps:
+            p.append("num_inference_steps must not exceed num_train_timesteps")
+        if self.sampler == "ddpm" and self.num_inference_steps != self.num_train_timesteps:
+            p.append("the ddpm sampler runs every train step: use sampler=ddim for fewer steps")
+        for name, allowed in (
+            ("vision_norm", VISION_NORMS),
+            ("sampler", SAMPLERS),
+            ("mixed_precision", PRECISIONS),
+            ("beta_schedule", BETA_SCHEDULES),
+            ("prediction_type", PREDICTION_TYPES),
+        ):
+            if getattr(self, name) not in allowed:
+                p.append(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        if not 0.0 < self.val_ratio < 1.0:
+            p.append("val_ratio must be in (0, 1)")
+        if self.lr <= 0 or self.weight_decay < 0 or self.warmup_steps < 0:
+            p.append("lr must be > 0, weight_decay and warmup_steps >= 0")
+        if not 0.0 < self.ema_power <= 1.0:
+            p.append("ema_power must be in (0, 1]")
+        if self.grad_clip is not None and self.grad_clip <= 0:
+            p.append("grad_clip must be > 0 (or null for no clipping)")
+        if self.num_workers < 0:
+            p.append("num_workers must be >= 0")
+        return p
+
+    @property
+    def executed_slice(self) -> slice:
+        """Indices of the executed actions within a predicted chunk (To-1 .. To-1+Ta)."""
+        return slice(self.obs_steps - 1, self.obs_steps - 1 + self.action_steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> PolicyConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise HannesError(f"unknown policy config key(s): {', '.join(unknown)}")
+        return cls(**values)
+
+    @classmethod
+    def from_json(cls, text: str) -> PolicyConfig:
+        try:
+            values = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise HannesError(f"policy config is not valid JSON: {exc}") from exc
+        if not isinstance(values, dict):
+            raise HannesError("policy config JSON must be an object")
+        return cls.from_dict(values)
+
+    def with_overrides(self, assignments: list[str]) -> PolicyConfig:
+        """Apply command-line `key=value` assignments; values are JSON (bare words are strings)."""
+        values = self.to_dict()
+        for item in assignments:
+            key, sep, raw = item.partition("=")
+            if not sep or not key:
+                raise HannesError(f"--set expects key=value, got {item!r}")
+            if key not in values:
+                raise HannesError(f"unknown policy config key {key!r}")
+            try:
+                values[key] = json.loads(raw)
+            except json.JSONDecodeError:
+                values[key] = raw
+        return PolicyConfig.from_dict(values)
+
+
+_HINTS = typing.get_type_hints(PolicyConfig)
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """Check a field's type and convert JSON forms (lists, ints for floats) to the declared one."""
+    hint = _HINTS[name]
+    args = typing.get_args(hint)
+    optional = type(None) in args
+    if value is None:
+        if optional:
+            return None
+        raise HannesError(f"policy config {name} must not be null")
+    base = next((a for a in args if a is not type(None)), hint) if optional else hint
+    origin = typing.get_origin(base) or base
+    try:
+        if origin is tuple:
+            if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value
+            ):
+                raise TypeError
+            item_args = typing.get_args(base)
+            if Ellipsis not in item_args and len(value) != len(item_args):
+                raise TypeError
+            return tuple(value)
+        if origin is bool:
+            if not isinstance(value, bool):
+                raise TypeError
+            return value
+        if origin is int:
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError
+            return value
+        if origin is float:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise TypeError
+            return float(value)
+        if origin is str:
+            if not isinstance(value, str):
+                raise TypeError
+            return value
+    except TypeError:
+        raise HannesError(
+            f"policy config {name} must be {_describe(hint)}, got {value!r}"
+        ) from None
+    raise AssertionError(f"unhandled config type {hint}")
+
+
+def _describe(hint) -> str:
+    return hint.__name__ if isinstance(hint, type) else str(hint).replace("typing.", "")
+
+
+PRESETS: dict[str, PolicyConfig] = {
+    "paper": PolicyConfig(),
+    # A 2-core CPU in ~30 min: half-resolution images (4x fewer ResNet FLOPs), batch 64,
+    # warm-up and epochs scaled to a small store, EMA on for a steadier small-batch model.
+    "cpu-small": PolicyConfig(
+        image_shape=(48, 64),
+        batch_size=64,
+        epochs=30,
+        lr=3e-4,
+        warmup_steps=50,
+        ema=True,
+        num_workers=1,
+    ),
+}
+
+
+def preset(name: str) -> PolicyConfig:
+    if name not in PRESETS:
+        raise HannesError(f"unknown preset {name!r}; presets: {', '.join(PRESETS)}")
+    return PRESETS[name]

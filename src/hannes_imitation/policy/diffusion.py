@@ -1,0 +1,114 @@
+"""The Diffusion Policy: observations -> global condition -> denoised action chunk.
+
+Training perturbs normalized action chunks with the scheduler's noise at a random step and
+regresses the noise (epsilon) or the clean chunk; inference starts from Gaussian noise and runs
+the scheduler's reverse steps. Schedulers are diffusers' (DDPM by default, DDIM as an option),
+so the sampling formulas are the published ones, not a re-derivation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+from torch import nn
+
+from ..device import DOFS, ENCODED_DOFS
+from .config import PolicyConfig
+from .normalizer import PolicyNormalizer
+from .unet import ConditionalUnet1D
+from .vision import FEATURE_DIM, ImageEncoder
+
+
+@dataclass(frozen=True)
+class ActionPrediction:
+    """A predicted chunk in device units, [hand, wrist_FE, wrist_PS] on the last axis."""
+
+    chunk: torch.Tensor  # (B, horizon, 3): the whole prediction
+    executed: torch.Tensor  # (B, action_steps, 3): the part to execute, from index To-1
+
+
+def make_scheduler(config: PolicyConfig, sampler: str = "ddpm") -> DDPMScheduler | DDIMScheduler:
+    kwargs = dict(
+        num_train_timesteps=config.num_train_timesteps,
+        beta_schedule=config.beta_schedule,
+        clip_sample=config.clip_sample,
+        prediction_type=config.prediction_type,
+    )
+    if sampler == "ddim":
+        return DDIMScheduler(**kwargs)
+    return DDPMScheduler(**kwargs, variance_type="fixed_small")
+
+
+class DiffusionPolicy(nn.Module):
+    """Batch inputs: images (B, To, 3, H, W) uint8 or [0, 1] float, encoders (B, To, 2) in
+    encoder ticks, actions (B, horizon, 3) in device units."""
+
+    def __init__(self, config: PolicyConfig, normalizer: PolicyNormalizer):
+        super().__init__()
+        self.config = config
+        self.normalizer = normalizer
+        self.vision = ImageEncoder(config.image_shape, config.vision_norm, config.crop_shape)
+        self.obs_feature_dim = FEATURE_DIM + len(ENCODED_DOFS)
+        self.unet = ConditionalUnet1D(
+            input_dim=len(DOFS),
+            global_cond_dim=self.obs_feature_dim * config.obs_steps,
+            step_embed_dim=config.step_embed_dim,
+            down_dims=config.down_dims,
+            kernel_size=config.kernel_size,
+            n_groups=config.n_groups,
+            cond_predict_scale=config.cond_predict_scale,
+        )
+        self.train_scheduler = make_scheduler(config)
+        self.sample_scheduler = make_scheduler(config, config.sampler)
+
+    def global_condition(self, images: torch.Tensor, encoders: torch.Tensor) -> torch.Tensor:
+        """Per step: 512 image features then the normalized encoders; steps concatenated."""
+        b, to = images.shape[:2]
+        features = self.vision(images.flatten(0, 1)).reshape(b, to, FEATURE_DIM)
+        lowdim = self.normalizer.encoders.normalize(encoders.float())
+        return torch.cat((features, lowdim), dim=-1).reshape(b, -1)
+
+    def loss(self, images: torch.Tensor, encoders: torch.Tensor, actions: torch.Tensor):
+        """Mean squared error of the denoiser's target over the whole (horizon, 3) chunk."""
+        cond = self.global_condition(images, encoders)
+        clean = self.normalizer.action.normalize(actions.float())
+        noise = torch.randn_like(clean)
+        steps = torch.randint(
+            0, self.config.num_train_timesteps, (len(clean),), device=clean.device
+        )
+        noisy = self.train_scheduler.add_noise(clean, noise, steps)
+        predicted = self.unet(noisy, steps, cond)
+        target = noise if self.config.prediction_type == "epsilon" else clean
+        return F.mse_loss(predicted.float(), target)
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Reverse diffusion from Gaussian noise to a normalized (B, horizon, 3) chunk.
+
+        The generator draws the initial noise, then the scheduler draws each step's noise
+        from it, so a seeded generator makes the whole sample reproducible."""
+        shape = (len(cond), self.config.horizon, len(DOFS))
+        trajectory = torch.randn(shape, generator=generator, device=cond.device)
+        scheduler = self.sample_scheduler
+        scheduler.set_timesteps(self.config.num_inference_steps, device=cond.device)
+        for step in scheduler.timesteps:
+            model_output = self.unet(trajectory, step, cond)
+            trajectory = scheduler.step(
+                model_output, step, trajectory, generator=generator
+            ).prev_sample
+        return trajectory
+
+    @torch.no_grad()
+    def predict(
+        self,
+        images: torch.Tensor,
+        encoders: torch.Tensor,
+        generator: torch.Generator | None = None,
+    ) -> ActionPrediction:
+        chunk = self.normalizer.action.unnormalize(
+            self.sample(self.global_condition(images, encoders), generator)
+        )
+        return ActionPrediction(chunk=chunk, executed=chunk[:, self.config.executed_slice])

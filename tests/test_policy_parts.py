@@ -1,0 +1,104 @@
+"""The policy's parts: config validation and JSON, normalizer, encoder and U-Net sizes."""
+
+import numpy as np
+import pytest
+import torch
+
+from hannes_imitation.data.store import DatasetStore
+from hannes_imitation.errors import HannesError
+from hannes_imitation.policy.config import PRESETS, PolicyConfig, preset
+from hannes_imitation.policy.normalizer import RangeNormalizer, fit_normalizer
+from hannes_imitation.policy.unet import ConditionalUnet1D
+from hannes_imitation.policy.vision import ImageEncoder
+from tiny_store import write_tiny_store
+
+
+def test_paper_defaults_and_json_round_trip():
+    config = PolicyConfig()
+    assert (config.obs_steps, config.horizon, config.action_steps) == (2, 8, 4)
+    assert config.down_dims == (32, 64) and config.step_embed_dim == 32
+    assert config.num_train_timesteps == 10 and config.beta_schedule == "squaredcos_cap_v2"
+    assert config.lr == 1e-4 and config.weight_decay == 2e-4 and config.epochs == 100
+    assert config.vision_norm == "group" and config.crop_shape is None
+    assert config.executed_slice == slice(1, 5)
+    for p in PRESETS.values():
+        assert PolicyConfig.from_json(p.to_json()) == p
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"horizon": 7}, "divisible by 2"),
+        ({"horizon": 4, "action_steps": 4}, "must not exceed horizon"),
+        ({"down_dims": (32, 60)}, "n_groups"),
+        ({"sampler": "euler"}, "sampler must be one of"),
+        ({"num_inference_steps": 5}, "use sampler=ddim"),
+        ({"crop_shape": (100, 100)}, "must fit"),
+        ({"batch_size": "big"}, "batch_size must be int"),
+    ],
+)
+def test_invalid_configs_are_refused(changes, message):
+    with pytest.raises(HannesError, match=message):
+        PolicyConfig(**changes)
+
+
+def test_overrides_parse_json_values():
+    config = PolicyConfig().with_overrides(
+        ["crop_shape=[84,112]", "sampler=ddim", "num_inference_steps=4", "grad_clip=1", "ema=true"]
+    )
+    assert config.crop_shape == (84, 112) and config.sampler == "ddim"
+    assert config.grad_clip == 1.0 and config.ema is True
+    with pytest.raises(HannesError, match="unknown policy config key 'lr_max'"):
+        PolicyConfig().with_overrides(["lr_max=1"])
+    with pytest.raises(HannesError, match="key=value"):
+        PolicyConfig().with_overrides(["lr"])
+    with pytest.raises(HannesError, match="unknown preset"):
+        preset("gpu-huge")
+
+
+def test_normalizer_round_trip_and_range():
+    values = np.array([[0.0, -30.0, 5.0], [100.0, 30.0, 5.0], [25.0, 0.0, 5.0]])
+    norm = RangeNormalizer.fit(values)
+    assert norm.constant == (False, False, True)
+    x = torch.tensor(values)
+    y = norm.normalize(x)
+    torch.testing.assert_close(y[:, 0], torch.tensor([-1.0, 1.0, -0.5], dtype=torch.float64))
+    assert torch.isfinite(y).all() and (y[:, 2] == 0).all()  # constant dimension -> 0
+    torch.testing.assert_close(norm.unnormalize(y), x)
+    assert RangeNormalizer.from_dict(norm.to_dict()) == norm
+
+
+def test_normalizer_is_fitted_on_the_given_episodes_only(tmp_path):
+    store = DatasetStore(write_tiny_store(tmp_path / "s.zarr", n_episodes=6))
+    fitted = fit_normalizer(store, [0, 2])  # F/E is red / 255 * 100 per episode: 0 and 2
+    fe = [store.episode(e, ["ref_move_wrist_FE"])["ref_move_wrist_FE"][0, 0] for e in (0, 2)]
+    assert fitted.action.low[1] == pytest.approx(min(fe))
+    assert fitted.action.high[1] == pytest.approx(max(fe))
+    with pytest.raises(HannesError, match="no training episodes"):
+        fit_normalizer(store, [])
+
+
+def test_sizes_match_the_authors_checkpoint():
+    """The parameter counts the authors printed (seed-spec 2): U-Net 965,539, ResNet 11,176,512."""
+    unet = ConditionalUnet1D(input_dim=3, global_cond_dim=2 * (512 + 2))
+    assert sum(p.numel() for p in unet.parameters()) == 965_539
+    for norm in ("group", "batch"):
+        encoder = ImageEncoder((96, 128), norm)
+        assert sum(p.numel() for p in encoder.parameters()) == 11_176_512
+    has_bn = any(isinstance(m, torch.nn.BatchNorm2d) for m in ImageEncoder((96, 128)).modules())
+    assert not has_bn
+
+
+def test_unet_keeps_the_trajectory_shape():
+    unet = ConditionalUnet1D(input_dim=3, global_cond_dim=10)
+    out = unet(torch.randn(4, 8, 3), torch.tensor([0, 3, 6, 9]), torch.randn(4, 10))
+    assert out.shape == (4, 8, 3)
+
+
+def test_random_crop_only_in_training():
+    encoder = ImageEncoder((32, 32), crop_shape=(24, 24))
+    images = torch.randint(0, 256, (3, 3, 32, 32), dtype=torch.uint8)
+    assert encoder.preprocess(images).shape == (3, 3, 24, 24)
+    encoder.eval()
+    torch.testing.assert_close(encoder.preprocess(images), encoder.preprocess(images))
+    assert encoder(images).shape == (3, 512)
