@@ -11,6 +11,8 @@ from .errors import HannesError
 SCENARIOS: tuple[str, ...] = ("table", "shelf", "handover")
 STORED_SCENARIO: dict[str, str] = {"table": "table", "shelf": "shelf", "handover": "-"}
 SCENARIO_FROM_STORED: dict[str, str] = {v: k for k, v in STORED_SCENARIO.items()}
+#: For error messages: the stored values a label's scenario may take.
+VALID_STORED_SCENARIOS = ", ".join(repr(s) for s in SCENARIO_FROM_STORED)
 SCENARIO_TITLE: dict[str, str] = {
     "table": "Table Grasp (#1)",
     "shelf": "Shelf Grasp (#2)",
@@ -56,7 +58,6 @@ def scenario_of_label(label: dict) -> str:
     stored = label.get("scenario")
     if stored not in SCENARIO_FROM_STORED:
         raise HannesError(
-            f"unknown scenario {stored!r}; stored scenarios are "
-            + ", ".join(repr(s) for s in SCENARIO_FROM_STORED)
+            f"unknown scenario {stored!r}; stored scenarios are " + VALID_STORED_SCENARIOS
         )
     return SCENARIO_FROM_STORED[stored]

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zarr
 
-from ..tasks import SCENARIO_FROM_STORED
+from ..tasks import SCENARIO_FROM_STORED, VALID_STORED_SCENARIOS
 from .schema import (
     AUTHORS_SCHEMA,
     CURRENT_SCHEMA,
@@ -210,8 +210,10 @@ def _check_labels(labels: list[dict], check: StoreCheck) -> None:
         if "scenario" not in label:
             messages.append(f"episode {i}: label has no 'scenario'")
         elif label["scenario"] not in SCENARIO_FROM_STORED:
-            valid = ", ".join(repr(s) for s in SCENARIO_FROM_STORED)
-            messages.append(f"episode {i}: scenario {label['scenario']!r} is not one of {valid}")
+            messages.append(
+                f"episode {i}: scenario {label['scenario']!r} is not one of "
+                + VALID_STORED_SCENARIOS
+            )
     check.problems.extend(_listed(messages))
 
 

@@ -27,7 +27,7 @@ import zarr
 
 from ..device import CAMERA, DOFS, ENCODED_DOFS
 from ..errors import HannesError, RawDemoError
-from ..tasks import SCENARIO_FROM_STORED
+from ..tasks import SCENARIO_FROM_STORED, VALID_STORED_SCENARIOS
 from .zarr_io import COMPRESSOR, open_group
 
 TIME_KEY = "time"
@@ -98,8 +98,9 @@ def read_raw_demo(path: str | Path) -> RawDemo:
     if not isinstance(label, dict):
         raise RawDemoError("missing attrs['label'] (a dict with at least 'scenario')")
     if label.get("scenario") not in SCENARIO_FROM_STORED:
-        valid = ", ".join(repr(s) for s in SCENARIO_FROM_STORED)
-        raise RawDemoError(f"label scenario {label.get('scenario')!r} is not one of {valid}")
+        raise RawDemoError(
+            f"label scenario {label.get('scenario')!r} is not one of {VALID_STORED_SCENARIOS}"
+        )
     time = _timestamps(group, TIME_KEY)
     references = {d.name: _stream(group, d.raw_reference_key, len(time)) for d in DOFS}
     encoders = {d.name: _stream(group, d.raw_encoder_key, len(time)) for d in ENCODED_DOFS}
@@ -138,8 +139,9 @@ class RawDemoWriter:
         if self.path.exists():
             raise HannesError(f"{self.path} already exists")
         if label.get("scenario") not in SCENARIO_FROM_STORED:
-            valid = ", ".join(repr(s) for s in SCENARIO_FROM_STORED)
-            raise HannesError(f"label scenario must be one of {valid}, got {label!r}")
+            raise HannesError(
+                f"label scenario must be one of {VALID_STORED_SCENARIOS}, got {label!r}"
+            )
         self._staging = self.path.with_name(f".{self.path.name}.recording-{os.getpid()}")
         shutil.rmtree(self._staging, ignore_errors=True)
         self._group = zarr.open_group(str(self._staging), mode="w", zarr_format=2)
