@@ -66,10 +66,11 @@ def test_sigkill_at_every_write_of_an_append(tmp_path):
     cases = [(mode, k) for mode in ("set", "rename") for k in range(1, writes + 1)]
     with ThreadPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(lambda c: _kill_case(base, tmp_path, *c), cases))
-    committed = 0
+    committed = leftovers_seen = 0
     for (mode, k), (case, returncode, err) in zip(cases, results, strict=True):
         assert returncode == -signal.SIGKILL, (mode, k, err)
         store = DatasetStore(case)  # opens, whatever moment the kill hit
+        leftovers_seen += any("uncommitted" in note for note in store.check.notes)
         if store.n_episodes == 3:  # killed after the commit (only the last writes)
             committed += 1
             _assert_holds(case, 3, [5, 5, 6])
@@ -81,6 +82,7 @@ def test_sigkill_at_every_write_of_an_append(tmp_path):
         _assert_holds(case, 3, [5, 5, 6])
         assert not check_store(zarr.open_group(str(case), mode="r")).notes
     assert committed <= 2  # the commit is one of the last writes, never an early one
+    assert leftovers_seen > writes  # most kills leave rows that readers must ignore
 
 
 @pytest.mark.parametrize("delay", [0.8, 1.3, 2.1])
