@@ -160,6 +160,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     synth.add_argument("--seed", type=int, default=0)
     synth.set_defaults(func=_cmd_synth)
+
+    from . import train
+
+    train.register(commands)
     return parser
 
 
