@@ -161,9 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--seed", type=int, default=0)
     synth.set_defaults(func=_cmd_synth)
 
-    from . import train
+    from . import train, validate
 
     train.register(commands)
+    validate.register(commands)
     return parser
 
 

@@ -40,7 +40,7 @@ class TrainResult:
     best_val_action_error: float = float("inf")
 
 
-def _resolve_device(device: str):
+def resolve_device(device: str):
     import torch
 
     if device == "auto":
@@ -178,7 +178,7 @@ def train(
     from .policy.diffusion import DiffusionPolicy
 
     run = _Run(dataset, Path(run_dir), config, resume)
-    c, dev = run.config, _resolve_device(device)
+    c, dev = run.config, resolve_device(device)
     train_loader = run.loader(run.split.train, shuffle_seed=c.seed)
     val_loader = run.loader(run.split.val, shuffle_seed=None)
 

@@ -1,0 +1,335 @@
+"""Offline validation: the policy's executed actions against the recorded ones (paper Sec. IV-A).
+
+For every step t of a held-out episode with To observations up to it, one chunk is sampled
+(seeded) and its executed actions h = 0..Ta-1 are compared with the recorded references at
+t + h. Errors are absolute and divided by each DoF's range (100, 100, 60), as in the paper's
+Fig. 3; the authors' script kept raw units and h = 0 only. A constant-action baseline (the
+training episodes' mean action) is scored on the same steps, to show the policy learned more.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .device import DOFS
+from .errors import HannesError
+from .tasks import SCENARIO_TITLE, SCENARIOS
+
+DOF_COLOURS = {"hand": "red", "wrist_FE": "green", "wrist_PS": "navy"}
+STATS = ("mean", "median", "p90", "max")
+EXAMPLE_EPISODES = 3
+
+
+@dataclass
+class EpisodeErrors:
+    episode: int
+    scenario: str
+    object: str
+    steps: np.ndarray  # (W,) step of each window's newest observation
+    predicted: np.ndarray  # (W, Ta, 3) executed actions, device units; NaN past the end
+    recorded: np.ndarray  # (W, Ta, 3) the references at t + h; NaN past the end
+    baseline: np.ndarray  # (3,) the constant action
+
+
+def _span() -> np.ndarray:
+    return np.array([d.span for d in DOFS])
+
+
+def select_episodes(spec: str, checkpoint, store, identities) -> tuple[list[int], list[int]]:
+    """(episodes to validate, training episodes of the run or [] when unknown)."""
+    from .data.windows import EpisodeSplit
+    from .policy.checkpoint import checkpoint_folder
+    from .train import SPLIT_FILE
+
+    split_path = checkpoint_folder(checkpoint).parent.parent / SPLIT_FILE
+    split = EpisodeSplit.load(split_path, identities) if split_path.is_file() else None
+    train = list(split.train) if split else []
+    if spec == "val":
+        if split is None:
+            raise HannesError(
+                f"no {SPLIT_FILE} in the run folder of {checkpoint}: "
+                "pass --episodes all or a comma list of episode indices"
+            )
+        return list(split.val), train
+    if spec == "all":
+        return list(range(store.n_episodes)), train
+    try:
+        chosen = sorted({int(part) for part in spec.split(",")})
+    except ValueError:
+        raise HannesError(
+            f"--episodes must be val, all or indices like 0,4,7; got {spec!r}"
+        ) from None
+    bad = [e for e in chosen if not 0 <= e < store.n_episodes]
+    if bad:
+        raise HannesError(f"episodes {bad} out of range (store has {store.n_episodes})")
+    return chosen, train
+
+
+def predict_episode(policy, store, episode: int, generator, device, batch_size: int):
+    """Executed actions for every step with To observations; recorded actions to match."""
+    import torch
+
+    from .data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY
+
+    c = policy.config
+    data = store.episode(episode, (IMAGE_KEY, *ENCODER_KEYS, *ACTION_KEYS))
+    length = len(data[IMAGE_KEY])
+    images = torch.from_numpy(data[IMAGE_KEY]).permute(0, 3, 1, 2)
+    encoders = torch.from_numpy(np.concatenate([data[k] for k in ENCODER_KEYS], 1))
+    actions = np.concatenate([data[k] for k in ACTION_KEYS], 1)
+    newest = np.arange(c.obs_steps - 1, length)  # the newest observation of each window
+    obs_index = newest[:, None] + np.arange(1 - c.obs_steps, 1)[None, :]
+    predicted = []
+    for lo in range(0, len(newest), batch_size):
+        idx = torch.from_numpy(obs_index[lo : lo + batch_size])
+        chunk = policy.predict(images[idx].to(device), encoders[idx].to(device), generator)
+        predicted.append(chunk.executed.float().cpu().numpy())
+    predicted = np.concatenate(predicted) if predicted else np.zeros((0, c.action_steps, 3))
+    target = newest[:, None] + np.arange(c.action_steps)[None, :]
+    recorded = np.full((*target.shape, len(DOFS)), np.nan)
+    inside = target < length
+    recorded[inside] = actions[target[inside]]
+    predicted = np.where(inside[..., None], predicted, np.nan)
+    return newest, predicted, recorded
+
+
+def error_table(results: list[EpisodeErrors]) -> list[dict]:
+    """Rows of normalized |error| statistics by group (all / scenario / object) x h x DoF."""
+    rows = []
+    groups = [("all", "all", results)]
+    for key in ("scenario", "object"):
+        for name in sorted({getattr(r, key) for r in results}):
+            groups.append((key, name, [r for r in results if getattr(r, key) == name]))
+    for kind, name, members in groups:
+        policy_err = np.concatenate([np.abs(r.predicted - r.recorded) for r in members]) / _span()
+        base_err = np.concatenate([np.abs(r.baseline - r.recorded) for r in members]) / _span()
+        horizons = [("all", slice(None))] + [(str(h), h) for h in range(policy_err.shape[1])]
+        for h_name, h in horizons:
+            for d_index, dof in enumerate(DOFS):
+                values = policy_err[:, h, d_index].ravel()
+                values = values[np.isfinite(values)]
+                base = base_err[:, h, d_index].ravel()
+                base = base[np.isfinite(base)]
+                if not len(values):
+                    continue
+                rows.append(
+                    {
+                        "group": kind,
+                        "name": name,
+                        "horizon": h_name,
+                        "dof": dof.name,
+                        "n": len(values),
+                        "mean": float(values.mean()),
+                        "median": float(np.median(values)),
+                        "p90": float(np.percentile(values, 90)),
+                        "max": float(values.max()),
+                        "baseline_mean": float(base.mean()),
+                    }
+                )
+    return rows
+
+
+def plot_error_distributions(results: list[EpisodeErrors], path: Path) -> None:
+    """The paper's Fig. 3: per scenario a violin and a box per DoF, normalized errors."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(SCENARIOS), figsize=(8, 4), sharey=True)
+    for ax, scenario in zip(axes, SCENARIOS, strict=True):
+        ax.set_facecolor("#ebebeb")
+        ax.set_title(SCENARIO_TITLE[scenario], fontsize=9)
+        members = [r for r in results if r.scenario == scenario]
+        if not members:
+            ax.text(0.5, 0.5, "no episodes", ha="center", transform=ax.transAxes)
+            continue
+        err = np.concatenate([np.abs(r.predicted - r.recorded) for r in members]) / _span()
+        data = [err[..., i][np.isfinite(err[..., i])] for i in range(len(DOFS))]
+        violins = ax.violinplot(data, showextrema=False)
+        for body, dof in zip(violins["bodies"], DOFS, strict=True):
+            body.set_facecolor(DOF_COLOURS[dof.name])
+            body.set_alpha(0.5)
+        boxes = ax.boxplot(data, widths=0.08, showfliers=False, patch_artist=True)
+        for box, median, dof in zip(boxes["boxes"], boxes["medians"], DOFS, strict=True):
+            box.set_facecolor("white")
+            median.set_color(DOF_COLOURS[dof.name])
+    for ax in axes:
+        ax.set_xlim(0.4, len(DOFS) + 0.6)
+        ax.set_xticks(range(1, len(DOFS) + 1), [d.label for d in DOFS], fontsize=8)
+    axes[0].set_ylabel("Action error")
+    fig.tight_layout()
+    for suffix in (".png", ".pdf"):
+        fig.savefig(path.with_suffix(suffix), dpi=300)
+    plt.close(fig)
+
+
+def plot_per_horizon(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for dof in DOFS:
+        points = sorted(
+            (int(r["horizon"]), r["mean"])
+            for r in rows
+            if r["group"] == "all" and r["dof"] == dof.name and r["horizon"] != "all"
+        )
+        ax.plot(*zip(*points, strict=True), "o-", color=DOF_COLOURS[dof.name], label=dof.label)
+    ax.set_xlabel("executed step h")
+    ax.set_ylabel("mean normalized |error|")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def plot_examples(results: list[EpisodeErrors], path: Path) -> None:
+    """Recorded references and the first executed prediction (h = 0) over a few episodes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = results[:EXAMPLE_EPISODES]
+    fig, axes = plt.subplots(
+        len(DOFS), len(shown), figsize=(4 * len(shown), 6), squeeze=False, sharex="col"
+    )
+    for col, r in enumerate(shown):
+        axes[0, col].set_title(f"episode {r.episode}: {r.scenario}, {r.object}", fontsize=9)
+        for row, dof in enumerate(DOFS):
+            ax = axes[row, col]
+            ax.plot(r.steps, r.recorded[:, 0, row], color="black", label="recorded")
+            ax.plot(r.steps, r.predicted[:, 0, row], color=DOF_COLOURS[dof.name], label="predicted")
+            ax.set_ylim(dof.low - 0.05 * dof.span, dof.high + 0.05 * dof.span)
+            ax.set_ylabel(dof.label, fontsize=8)
+        axes[-1, col].set_xlabel("step")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def validate(
+    checkpoint: str | Path,
+    dataset: str | Path,
+    out_dir: str | Path,
+    episodes: str = "val",
+    seed: int = 0,
+    device: str = "auto",
+    batch_size: int = 64,
+) -> dict:
+    """Score a checkpoint on a store's episodes; writes figures, CSV and JSON into `out_dir`."""
+    import torch
+
+    from .data.schema import ACTION_KEYS
+    from .data.store import DatasetStore
+    from .data.windows import dataset_fingerprint, episode_identities
+    from .policy.checkpoint import load_policy, read_metadata
+    from .train import resolve_device
+
+    dev = resolve_device(device)
+    meta = read_metadata(checkpoint)
+    policy = load_policy(checkpoint, str(dev))
+    store = DatasetStore(dataset)
+    identities = episode_identities(store)
+    chosen, train_episodes = select_episodes(episodes, checkpoint, store, identities)
+    if train_episodes:
+        recorded = [
+            np.concatenate(list(store.episode(e, ACTION_KEYS).values()), 1) for e in train_episodes
+        ]
+        baseline = np.concatenate(recorded).mean(0)
+    else:  # no split known: the middle of the normalizer's range
+        baseline = np.add(policy.normalizer.action.low, policy.normalizer.action.high) / 2
+
+    generator = torch.Generator(dev).manual_seed(seed)
+    results = []
+    for e in chosen:
+        steps, predicted, recorded = predict_episode(policy, store, e, generator, dev, batch_size)
+        label = store.labels[e]
+        results.append(
+            EpisodeErrors(
+                e,
+                store.scenarios[e],
+                str(label.get("object", "?")),
+                steps,
+                predicted,
+                recorded,
+                baseline,
+            )
+        )
+    results = [r for r in results if len(r.predicted)]
+    if not results:
+        raise HannesError("no selected episode is long enough for one observation window")
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = error_table(results)
+    with open(out / "errors.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    report = {
+        "checkpoint": str(checkpoint),
+        "dataset": str(dataset),
+        "dataset_matches_checkpoint": meta.get("dataset_fingerprint")
+        == dataset_fingerprint(identities),
+        "episodes": chosen,
+        "seed": seed,
+        "normalized_by": {d.name: d.span for d in DOFS},
+        "baseline_action": dict(zip([d.name for d in DOFS], baseline.tolist(), strict=True)),
+        "rows": rows,
+    }
+    (out / "errors.json").write_text(json.dumps(report, indent=2))
+    plot_error_distributions(results, out / "error_distributions")
+    plot_per_horizon(rows, out / "error_per_horizon.png")
+    plot_examples(results, out / "predicted_vs_recorded.png")
+    return report
+
+
+def format_summary(report: dict) -> str:
+    """One line per DoF: policy vs constant baseline over all executed steps and episodes."""
+    lines = [
+        f"{'DoF':<10} {'n':>7} {'mean':>7} {'median':>7} {'p90':>7} {'max':>7} {'baseline':>9}"
+    ]
+    for r in report["rows"]:
+        if r["group"] == "all" and r["horizon"] == "all":
+            lines.append(
+                f"{r['dof']:<10} {r['n']:>7} {r['mean']:>7.3f} {r['median']:>7.3f} "
+                f"{r['p90']:>7.3f} {r['max']:>7.3f} {r['baseline_mean']:>9.3f}"
+            )
+    return "\n".join(lines)
+
+
+def _cmd_validate(args) -> int:
+    report = validate(
+        args.checkpoint, args.dataset, args.out, args.episodes, args.seed, args.device
+    )
+    print(
+        f"normalized |action error| on {len(report['episodes'])} episodes "
+        f"(executed steps h = 0..3; baseline = constant action):"
+    )
+    print(format_summary(report))
+    if not report["dataset_matches_checkpoint"]:
+        print("note: the dataset is not the one the checkpoint was trained on")
+    print(f"figures, errors.csv and errors.json in {args.out}")
+    return 0
+
+
+def register(commands) -> None:
+    """Add `hannes validate` to the CLI's subcommands."""
+    p = commands.add_parser("validate", help="offline validation of a policy checkpoint")
+    p.add_argument("--checkpoint", required=True, help="checkpoint folder (run/checkpoints/best)")
+    p.add_argument("--dataset", required=True, help="dataset store")
+    p.add_argument("--out", required=True, help="folder for figures and tables")
+    p.add_argument("--episodes", default="val", help="val (default), all, or indices 0,4,7")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--device", default="auto", help="cpu, cuda (default: auto)")
+    p.set_defaults(func=_cmd_validate)
