@@ -92,6 +92,30 @@ DOFS: tuple[DoF, ...] = (HAND, WRIST_FE, WRIST_PS)
 ENCODED_DOFS: tuple[DoF, ...] = tuple(d for d in DOFS if d.has_encoder)
 DOF_BY_NAME: dict[str, DoF] = {d.name: d for d in DOFS}
 
+# Joint models: how device units map to joint motion. The F/E map is the authors' group's
+# (byogg); the others are assumptions of this project, used by the simulation.
+#: Wrist F/E angle at 0 and 100 units, degrees (negative = flexion, towards the palm).
+WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100 = -49.0, 33.0
+#: Wrist P/S joint range, degrees (positive = pronation = inward). Assumption.
+WRIST_PS_RANGE_DEG = (-90.0, 90.0)
+#: P/S speed per velocity unit: |30| units -> 90 deg/s. Assumption.
+WRIST_PS_DEG_PER_S_PER_UNIT = 3.0
+#: How fast the position-controlled motors follow a set-point, units/s: the hand opens or
+#: closes fully in 1 s, F/E crosses its range in 1 s. Assumptions.
+HAND_UNITS_PER_S = 100.0
+WRIST_FE_UNITS_PER_S = 100.0
+
+
+def wrist_fe_deg(units: float) -> float:
+    """Wrist F/E joint angle in degrees for a position in device units."""
+    return WRIST_FE_DEG_AT_0 + (WRIST_FE_DEG_AT_100 - WRIST_FE_DEG_AT_0) * units / WRIST_FE.span
+
+
+def wrist_fe_units(deg: float) -> float:
+    """Inverse of `wrist_fe_deg`."""
+    return (deg - WRIST_FE_DEG_AT_0) * WRIST_FE.span / (WRIST_FE_DEG_AT_100 - WRIST_FE_DEG_AT_0)
+
+
 #: Control loop rate of the authors' deployment; also the camera's nominal frame rate.
 CONTROL_RATE_HZ = 20.0
 CONTROL_PERIOD_S = 1.0 / CONTROL_RATE_HZ

@@ -1,0 +1,270 @@
+"""One simulated grasp trial at the control rate: the prosthesis, its palm camera and the user.
+
+`GraspSim.step(command)` takes one command in device units ([hand position, F/E position,
+P/S velocity]), runs 50 ms of physics (1 ms steps) and returns what the real device would give:
+the palm frame and the two encoders. The motors behave like the Hannes ones as far as the
+device spec says: position set-points are followed at a limited speed, and the P/S velocity is
+integrated into an angle held by a stiff servo (a geared motor does not drift under load).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from ..device import (
+    CAMERA,
+    CONTROL_PERIOD_S,
+    HAND,
+    HAND_UNITS_PER_S,
+    WRIST_FE,
+    WRIST_FE_UNITS_PER_S,
+    WRIST_PS,
+    WRIST_PS_DEG_PER_S_PER_UNIT,
+    WRIST_PS_RANGE_DEG,
+    wrist_fe_deg,
+    wrist_fe_units,
+)
+from ..errors import HannesError
+from ..frames import to_policy_frame
+from .grasp import GraspPlan, plan_grasp
+from .hand import TENDON_CLOSED
+from .objects import get_object
+from .scene import HANDOVER_WELD, OBJECT_BODY, PARTNER_HAND, build_scene
+from .user import SimulatedUser
+
+PHYSICS_STEPS_PER_TICK = round(CONTROL_PERIOD_S / 0.001)
+EPISODE_SECONDS = 10.0
+LIFT_SUCCESS_M = 0.05  # lifted at least this much above where it started...
+HOLD_SUCCESS_S = 0.5  # ...for at least this long
+MAX_PENETRATION_M = 0.005  # deeper contacts mean the physics went wrong
+MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics went wrong
+ENCODER_NOISE_UNITS = 0.3
+USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
+
+
+@dataclass
+class Observation:
+    """What the real device gives the controller at one tick."""
+
+    time: float
+    image: np.ndarray | None  # (96, 128, 3) uint8 RGB, the policy's image (None: camera off)
+    encoders: np.ndarray  # (2,) hand, F/E in device units
+    raw_frame: np.ndarray | None = None  # (480, 640, 3) uint8 BGR upside down, as recorded
+
+
+@dataclass
+class TrialStatus:
+    success: bool = False
+    sim_invalid: str | None = None  # why the physics is not to be trusted, if it is not
+    lifted_for: float = 0.0
+    events: list[str] = field(default_factory=list)
+
+
+class GraspSim:
+    """A grasp trial of `object_name` in `scenario`, deterministic for a seed."""
+
+    def __init__(
+        self,
+        scenario: str,
+        object_name: str,
+        seed: int,
+        *,
+        use_mesh: bool = False,
+        camera: bool = True,
+        raw_frames: bool = False,
+    ):
+        self.scenario, self.object_name, self.seed = scenario, object_name, seed
+        self.camera, self.raw_frames = camera, raw_frames
+        rng = np.random.default_rng(seed)
+        self.model, self.scene = build_scene(
+            scenario, get_object(object_name), rng, use_mesh=use_mesh
+        )
+        self.data = mujoco.MjData(self.model)
+        yaw = rng.uniform(-0.15, 0.15)
+        pitch = rng.uniform(-0.05, 0.25)
+        self.plan: GraspPlan = plan_grasp(self.scene, yaw, pitch)
+        self.user = SimulatedUser(self.plan, self.scene.object_pos, rng)
+        self._noise = np.random.default_rng(seed + 7919)
+        self._renderer: mujoco.Renderer | None = None  # created on first use (fork-safe)
+        self._ids()
+        self.initial_wrist = (
+            float(np.radians(rng.uniform(-60, 60))),  # P/S, rad
+            float(rng.uniform(25, 85)),  # F/E, units
+        )
+        self.reset()
+
+    def _ids(self) -> None:
+        m = self.model
+        self._act = {a: m.actuator(a).id for a in (*USER_JOINTS, "wrist_PS", "wrist_FE", "hand")}
+        self._qpos = {j: m.joint(j).qposadr[0] for j in (*USER_JOINTS, "wrist_PS", "wrist_FE")}
+        self._object = m.body(OBJECT_BODY).id
+        self._object_qvel = m.jnt_dofadr[m.body_jntadr[self._object]]
+        palm = m.body("palm").id
+        self._hand_bodies = {b for b in range(m.nbody) if self._in_subtree(b, palm)}
+        self._partner = m.body(PARTNER_HAND).mocapid[0] if self.scenario == "handover" else None
+        self._weld = m.equality(HANDOVER_WELD).id if self.scenario == "handover" else None
+        self._palm = palm
+
+    def _in_subtree(self, body: int, root: int) -> bool:
+        while body > 0:
+            if body == root:
+                return True
+            body = self.model.body_parentid[body]
+        return False
+
+    # -- state -----------------------------------------------------------------------------
+    def reset(self) -> Observation:
+        mujoco.mj_resetData(self.model, self.data)
+        self.time = 0.0
+        self.status = TrialStatus()
+        ps, fe_units = self.initial_wrist
+        self.ps_target = ps
+        self.fe_setpoint, self.hand_setpoint = fe_units, 0.0
+        start = self.user.start
+        pose = dict(
+            zip(USER_JOINTS, (*start, self.plan.forearm_yaw, self.plan.forearm_pitch), strict=True)
+        )
+        pose.update(wrist_PS=ps, wrist_FE=np.radians(wrist_fe_deg(fe_units)))
+        for joint, value in pose.items():
+            self.data.qpos[self._qpos[joint]] = value
+            self.data.ctrl[self._act[joint]] = value
+        mujoco.mj_forward(self.model, self.data)
+        self._object_z0 = float(self.data.xpos[self._object][2])
+        return self.observe()
+
+    @property
+    def ps_angle(self) -> float:
+        """True P/S angle (rad): privileged, the device has no P/S encoder."""
+        return float(self.data.qpos[self._qpos["wrist_PS"]])
+
+    @property
+    def palm_centre(self) -> np.ndarray:
+        return self.data.xpos[self._palm].copy()
+
+    def hand_units(self) -> float:
+        return float(self.data.ten_length[0] / TENDON_CLOSED * HAND.span)
+
+    def fe_units(self) -> float:
+        return wrist_fe_units(np.degrees(self.data.qpos[self._qpos["wrist_FE"]]))
+
+    # -- one tick ----------------------------------------------------------------------------
+    def step(self, command: np.ndarray) -> Observation:
+        """Apply one command (clamped to the device bounds) and advance one control period."""
+        hand, fe, ps_velocity = (
+            float(np.clip(c, d.low, d.high))
+            for c, d in zip(command, (HAND, WRIST_FE, WRIST_PS), strict=True)
+        )
+        dt = CONTROL_PERIOD_S
+        self.hand_setpoint += np.clip(
+            hand - self.hand_setpoint, -HAND_UNITS_PER_S * dt, HAND_UNITS_PER_S * dt
+        )
+        self.fe_setpoint += np.clip(
+            fe - self.fe_setpoint, -WRIST_FE_UNITS_PER_S * dt, WRIST_FE_UNITS_PER_S * dt
+        )
+        self.ps_target = float(
+            np.clip(
+                self.ps_target + np.radians(ps_velocity * WRIST_PS_DEG_PER_S_PER_UNIT) * dt,
+                *np.radians(WRIST_PS_RANGE_DEG),
+            )
+        )
+        ctrl = self.data.ctrl
+        ctrl[self._act["hand"]] = self.hand_setpoint / HAND.span * TENDON_CLOSED
+        ctrl[self._act["wrist_FE"]] = np.radians(wrist_fe_deg(self.fe_setpoint))
+        ctrl[self._act["wrist_PS"]] = self.ps_target
+        wrist = self.user.update(self.time, self.hand_units())
+        for joint, value in zip(USER_JOINTS[:3], wrist, strict=True):
+            ctrl[self._act[joint]] = value
+        if self._weld is not None and self.user.lifting and self.data.eq_active[self._weld]:
+            self.data.eq_active[self._weld] = 0  # the partner lets go once the user pulls
+            self.status.events.append(f"partner released at {self.time:.2f} s")
+        for _ in range(PHYSICS_STEPS_PER_TICK):
+            if self._partner is not None and not self.data.eq_active[self._weld]:
+                self.data.mocap_pos[self._partner][2] -= 0.0002  # hand withdraws downwards
+            mujoco.mj_step(self.model, self.data)
+            self._check_physics()
+        self.time += dt
+        self._update_success()
+        return self.observe()
+
+    def _object_contacts(self) -> tuple[set[int], float]:
+        """Hand bodies touching the object, and the deepest penetration of any object contact."""
+        bodies, deepest = set(), 0.0
+        m, d = self.model, self.data
+        for c in d.contact[: d.ncon]:
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            if self._object not in (b1, b2):
+                continue
+            deepest = min(deepest, c.dist)
+            other = b2 if b1 == self._object else b1
+            if other in self._hand_bodies:
+                bodies.add(int(other))
+        return bodies, deepest
+
+    def _check_physics(self) -> None:
+        if self.status.sim_invalid:
+            return
+        _, deepest = self._object_contacts()
+        speed = np.linalg.norm(self.data.qvel[self._object_qvel : self._object_qvel + 3])
+        if deepest < -MAX_PENETRATION_M:
+            self.status.sim_invalid = f"penetration {-deepest * 1000:.1f} mm at {self.time:.2f} s"
+        elif speed > MAX_OBJECT_SPEED:
+            self.status.sim_invalid = f"object speed {speed:.1f} m/s at {self.time:.2f} s"
+
+    def _update_success(self) -> None:
+        touching, _ = self._object_contacts()
+        lifted = self.data.xpos[self._object][2] - self._object_z0 >= LIFT_SUCCESS_M
+        released = self._weld is None or not self.data.eq_active[self._weld]
+        if lifted and released and len(touching) >= 2:
+            self.status.lifted_for += CONTROL_PERIOD_S
+        else:
+            self.status.lifted_for = 0.0
+        if self.status.lifted_for >= HOLD_SUCCESS_S - 1e-9 and not self.status.success:
+            self.status.success = True
+            self.status.events.append(f"success at {self.time:.2f} s")
+
+    @property
+    def done(self) -> bool:
+        return self.time >= EPISODE_SECONDS - 1e-9
+
+    # -- sensors -----------------------------------------------------------------------------
+    def render(
+        self,
+        camera: str = "palm_camera",
+        width: int = CAMERA.raw_width,
+        height: int = CAMERA.raw_height,
+    ) -> np.ndarray:
+        """RGB render of a camera (the palm camera upright, as the policy sees it)."""
+        if self._renderer is None or (self._renderer.width, self._renderer.height) != (
+            width,
+            height,
+        ):
+            if self._renderer is not None:
+                self._renderer.close()
+            try:
+                self._renderer = mujoco.Renderer(self.model, height, width)
+            except Exception as exc:
+                raise HannesError(
+                    f"no working MuJoCo renderer ({exc}); install apt packages libegl1 "
+                    "libegl-mesa0 libgl1-mesa-dri and set MUJOCO_GL=egl (or libosmesa6 and "
+                    "MUJOCO_GL=osmesa)"
+                ) from exc
+        self._renderer.update_scene(self.data, camera)
+        return self._renderer.render()
+
+    def observe(self) -> Observation:
+        encoders = np.array([self.hand_units(), self.fe_units()])
+        encoders += self._noise.normal(0, ENCODER_NOISE_UNITS, 2)
+        if not self.camera:
+            return Observation(self.time, None, encoders)
+        raw = np.ascontiguousarray(self.render()[::-1, ::-1, ::-1])  # upside down, BGR: as real
+        return Observation(
+            self.time, to_policy_frame(raw), encoders, raw if self.raw_frames else None
+        )
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

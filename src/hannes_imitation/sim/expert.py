@@ -1,0 +1,61 @@
+"""The scripted demonstrator: drives the wrist and hand the way a person on the keyboard does.
+
+It knows the grasp plan and the true P/S angle (privileged: the device has no P/S encoder) and
+uses only the authors' teleop actions: P/S velocity -30 / 0 / +30, F/E and hand in steps of 3
+units per key repeat. It turns the wrist after a reaction time, then closes the hand once the
+palm is in place, with person-like variability (reaction, tolerance, missed key repeats).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..device import (
+    CONTROL_PERIOD_S,
+    HAND,
+    TELEOP_KEYS,
+    WRIST_PS_DEG_PER_S_PER_UNIT,
+    wrist_fe_units,
+)
+from .env import GraspSim
+
+STEP_UNITS = TELEOP_KEYS["q"].value  # 3 units per key repeat
+PS_SPEED = TELEOP_KEYS["z"].value  # 30
+CLOSE_DISTANCE_M = 0.006  # the palm is "in place" this close to its planned position
+
+
+class ScriptedExpert:
+    """One expert per trial; `act(sim)` gives the next command in device units."""
+
+    def __init__(self, sim: GraspSim, rng: np.random.Generator):
+        self.plan = sim.plan
+        self.reaction_s = rng.uniform(0.15, 0.5)
+        self.miss_rate = rng.uniform(0.0, 0.15)  # key repeats that do not register
+        # stop rotating when the next tick would overshoot by more than half a tick's travel
+        self.ps_tolerance = np.radians(PS_SPEED * WRIST_PS_DEG_PER_S_PER_UNIT * CONTROL_PERIOD_S)
+        self.fe_goal = wrist_fe_units(np.degrees(self.plan.fe_rad))
+        self.rng = rng
+        self.fe_ref = sim.fe_setpoint
+        self.hand_ref = 0.0
+        self.closing = False
+
+    def _key(self) -> bool:
+        return self.rng.random() >= self.miss_rate
+
+    def act(self, sim: GraspSim) -> np.ndarray:
+        if sim.time < self.reaction_s:
+            return np.array([self.hand_ref, self.fe_ref, 0.0])
+        ps_error = self.plan.ps_rad - sim.ps_angle
+        ps = 0.0
+        if abs(ps_error) > self.ps_tolerance / 2 and self._key():
+            ps = float(np.sign(ps_error) * PS_SPEED)
+        fe_error = self.fe_goal - self.fe_ref
+        if abs(fe_error) >= STEP_UNITS / 2 and self._key():
+            self.fe_ref += float(np.sign(fe_error) * min(STEP_UNITS, abs(fe_error)))
+        arrived = sim.time >= sim.user.arrival_time - 0.1
+        near = np.linalg.norm(sim.palm_centre - self.plan.palm_target) < CLOSE_DISTANCE_M
+        if not self.closing and (arrived or near):
+            self.closing = True
+        if self.closing and self._key():
+            self.hand_ref = min(self.hand_ref + STEP_UNITS, HAND.high)
+        return np.array([self.hand_ref, self.fe_ref, ps])

@@ -1,0 +1,107 @@
+"""Grasp planning from privileged scene knowledge: top or side grasp, where the palm must be, and
+the wrist angles that put it there. The simulated user aims the forearm with it; the scripted
+expert turns the wrist with it; a learned policy has to infer the wrist part from the camera.
+
+Kinematics follow `hand.py`: forearm R = Rz(yaw) Ry(pitch); P/S rotates about -x (+ =
+pronation); F/E about -z (- = flexion); the palm centre sits PALM_OFFSET along the hand's x and
+the palm faces the hand's +y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..device import WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100, WRIST_PS_RANGE_DEG
+from .hand import PALM_HALF, PALM_OFFSET
+from .scene import SceneInfo
+
+TALL_OBJECT = 0.11  # objects at least this tall (m) are taken from the side
+PALM_CLEARANCE = 0.011  # palm surface to object at closing time (8-15 mm works)
+SIDE_GRASP_HEIGHT = 0.065  # highest point of a side grasp above the object's base
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def hand_rotation(yaw: float, pitch: float, ps: float, fe: float) -> np.ndarray:
+    """World orientation of the palm for forearm yaw/pitch and wrist angles (radians)."""
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(-ps) @ rot_z(-fe)
+
+
+def palm_pose(wrist: np.ndarray, yaw, pitch, ps, fe) -> tuple[np.ndarray, np.ndarray]:
+    """(palm centre, palm normal) in the world."""
+    rotation = hand_rotation(yaw, pitch, ps, fe)
+    return wrist + rotation @ np.array([PALM_OFFSET, 0, 0]), rotation @ np.array([0, 1.0, 0])
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    kind: str  # "top" or "side"
+    palm_target: np.ndarray  # palm centre at closing time, world
+    approach: np.ndarray  # unit direction of the final approach (= desired palm normal)
+    ps_rad: float  # wrist angles that make the palm face the object
+    fe_rad: float
+    forearm_yaw: float
+    forearm_pitch: float
+
+    @property
+    def wrist_target(self) -> np.ndarray:
+        """Where the user must bring the wrist for the palm to reach its target."""
+        rotation = hand_rotation(self.forearm_yaw, self.forearm_pitch, self.ps_rad, self.fe_rad)
+        return self.palm_target - rotation @ np.array([PALM_OFFSET, 0, 0])
+
+
+def _best_wrist_angles(normal: np.ndarray, yaw: float, pitch: float, ps_hint: float):
+    """Wrist angles within range whose palm normal is closest to `normal`, preferring small F/E
+    and P/S near `ps_hint` among near-equals (a 1-degree grid, vectorized)."""
+    ps, fe = np.meshgrid(
+        np.radians(np.arange(WRIST_PS_RANGE_DEG[0], WRIST_PS_RANGE_DEG[1] + 0.5, 1.0)),
+        np.radians(np.arange(WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100 + 0.5, 1.0)),
+        indexing="ij",
+    )
+    # hand_rotation(...) @ (0, 1, 0), written out for the whole grid
+    local = np.stack([np.sin(fe), np.cos(ps) * np.cos(fe), -np.sin(ps) * np.cos(fe)], axis=-1)
+    normals = local @ (rot_z(yaw) @ rot_y(pitch)).T
+    cost = -(normals @ normal) + 0.02 * np.abs(fe) + 0.05 * np.abs(ps - ps_hint)
+    i = np.unravel_index(np.argmin(cost), cost.shape)
+    return float(ps[i]), float(fe[i])
+
+
+def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
+    """The grasp for the object of `scene` with the user's forearm at `yaw`, `pitch`."""
+    hx, hy, hz = scene.half_extents
+    tilt = rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch)
+    base = scene.object_pos
+    up = tilt @ np.array([0, 0, 1.0])
+    if 2 * hz >= TALL_OBJECT:
+        kind, normal = "side", tilt @ np.array([0, 1.0, 0])
+        ps_hint = 0.0
+        # half width of the object seen along the approach (world y), after its yaw
+        quat = scene.object_quat
+        yaw_obj = np.arctan2(
+            2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)
+        )
+        width = abs(np.sin(yaw_obj)) * hx + abs(np.cos(yaw_obj)) * hy
+        axis_point = base + up * min(hz, SIDE_GRASP_HEIGHT)
+        surface = axis_point - normal * width
+    else:
+        kind, normal = "top", -up
+        ps_hint = np.pi / 2
+        surface = base + up * 2 * hz
+    palm_target = surface - normal * (PALM_CLEARANCE + PALM_HALF[1])
+    ps, fe = _best_wrist_angles(normal, yaw, pitch, ps_hint)
+    return GraspPlan(kind, palm_target, normal, ps, fe, yaw, pitch)

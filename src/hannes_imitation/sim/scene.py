@@ -1,0 +1,218 @@
+"""The paper's three scenes around the simulated prosthesis, randomized from one seed.
+
+- table:    a wooden-looking table, the object on it.
+- shelf:    objects on top of a white shelf, higher up and with a back panel behind them.
+- handover: a partner (body, head, hand) holds the object in the air, tilted, in front of a
+            cluttered background; the partner's hand holds it by a weld that is released once
+            the prosthesis holds it.
+
+`build_scene` returns the compiled model plus a `SceneInfo` with everything the user, the expert
+and the success check need to know (where the object is and what it rests on).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ..errors import HannesError
+from ..tasks import SCENARIOS
+from .hand import prosthesis_xml
+from .objects import ObjectSpec, add_object
+
+OBJECT_BODY = "object"
+PARTNER_HAND = "partner_hand"
+HANDOVER_WELD = "handover_grip"
+TABLE_HEIGHT = 0.75
+SHELF_HEIGHT = 1.02
+HANDOVER_HEIGHT = (0.95, 1.10)
+SITE_X = 0.55  # the grasp site in front of the user's start
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    scenario: str
+    object_name: str
+    object_pos: np.ndarray  # initial position of the object frame (bottom centre), world
+    object_quat: np.ndarray  # initial orientation, (w, x, y, z)
+    support_height: float  # height of what the object rests on (or the partner's palm)
+    half_extents: tuple[float, float, float]  # of the object, in its own frame
+    tilt_roll: float  # the object's tilt about world x and y, rad (handover only)
+    tilt_pitch: float
+
+
+def _quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    quat = np.zeros(4)
+    mujoco.mju_euler2Quat(quat, np.array([roll, pitch, yaw]), "xyz")
+    return quat
+
+
+def _box(body, name, pos, size, rgba, material=None, collide=True):
+    geom = body.add_geom(
+        name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos), size=list(size), rgba=list(rgba)
+    )
+    if material:
+        geom.material = material
+    if not collide:
+        geom.contype = geom.conaffinity = 0
+    return geom
+
+
+def _lighting(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
+    world = spec.worldbody
+    intensity = rng.uniform(0.55, 0.9)
+    world.add_light(
+        name="key",
+        pos=[rng.uniform(0.0, 0.6), rng.uniform(-0.6, 0.6), 2.6],
+        dir=[0, 0, -1],
+        diffuse=[intensity] * 3,
+        specular=[0.1] * 3,
+        castshadow=False,
+    )
+    world.add_light(
+        name="fill",
+        pos=[-0.6, 0.0, 1.8],
+        dir=[1, 0, -0.6],
+        diffuse=[0.35] * 3,
+        specular=[0.0] * 3,
+        castshadow=False,
+    )
+    spec.visual.headlight.ambient = [rng.uniform(0.25, 0.4)] * 3
+    spec.visual.headlight.diffuse = [0.2] * 3
+
+
+def _room(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
+    world = spec.worldbody
+    wall = [*(rng.uniform(0.75, 0.9) * np.array([1.0, 0.97, 0.9])), 1.0]
+    world.add_geom(
+        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=[0.45, 0.45, 0.47, 1]
+    )
+    _box(world, "back_wall", (1.6, 0, 1.5), (0.02, 2.5, 1.5), wall, collide=False)
+    _box(world, "side_wall", (0.5, 1.4, 1.5), (1.5, 0.02, 1.5), wall, collide=False)
+
+
+def _table(spec: mujoco.MjSpec, rng: np.random.Generator) -> float:
+    tint = rng.uniform(0.85, 1.15)
+    spec.add_texture(
+        name="wood",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
+        width=256,
+        height=256,
+        rgb1=list(np.clip(np.array([0.55, 0.36, 0.2]) * tint, 0, 1)),
+        rgb2=[0.35, 0.22, 0.12],
+        mark=mujoco.mjtMark.mjMARK_RANDOM,
+        random=0.35,
+    )
+    spec.add_material(name="wood", texrepeat=[6, 2], textures=["", "wood"])
+    table = spec.worldbody.add_body(name="table", pos=[SITE_X + 0.05, 0, TABLE_HEIGHT / 2])
+    _box(table, "table_top", (0, 0, 0), (0.4, 0.7, TABLE_HEIGHT / 2), (1, 1, 1, 1), "wood")
+    return TABLE_HEIGHT
+
+
+def _shelf(spec: mujoco.MjSpec, rng: np.random.Generator) -> float:
+    white = (0.93, 0.93, 0.92, 1)
+    shelf = spec.worldbody.add_body(name="shelf", pos=[SITE_X + 0.12, 0, 0])
+    _box(shelf, "shelf_top", (0, 0, SHELF_HEIGHT - 0.015), (0.2, 0.45, 0.015), white)
+    _box(shelf, "shelf_back", (0.2, 0, SHELF_HEIGHT + 0.25), (0.015, 0.45, 0.25), white)
+    _box(shelf, "shelf_side_l", (0, 0.45, SHELF_HEIGHT / 2), (0.2, 0.015, SHELF_HEIGHT / 2), white)
+    _box(shelf, "shelf_side_r", (0, -0.45, SHELF_HEIGHT / 2), (0.2, 0.015, SHELF_HEIGHT / 2), white)
+    for i, z in enumerate((0.35, 0.7)):
+        _box(shelf, f"shelf_board{i}", (0, 0, z), (0.2, 0.45, 0.012), white)
+    return SHELF_HEIGHT
+
+
+def _partner(spec: mujoco.MjSpec, rng: np.random.Generator, hand_pos: np.ndarray) -> None:
+    """A standing partner facing the user, and clutter behind; only the hand touches anything."""
+    world = spec.worldbody
+    shirt = [*rng.uniform(0.1, 0.8, 3), 1]
+    skin = [*(np.array([0.87, 0.68, 0.55]) * rng.uniform(0.7, 1.05)), 1]
+    body = world.add_body(name="partner", pos=[hand_pos[0] + 0.45, hand_pos[1] + 0.15, 0])
+    for name, kind, pos, size, rgba in (
+        ("torso", mujoco.mjtGeom.mjGEOM_CAPSULE, (0, 0, 1.2), (0.17, 0.28, 0), shirt),
+        ("head", mujoco.mjtGeom.mjGEOM_SPHERE, (0, 0, 1.68), (0.11, 0, 0), skin),
+        ("legs", mujoco.mjtGeom.mjGEOM_CAPSULE, (0, 0, 0.45), (0.13, 0.4, 0), (0.2, 0.2, 0.3, 1)),
+    ):
+        geom = body.add_geom(
+            name=f"partner_{name}", type=kind, pos=list(pos), size=list(size), rgba=list(rgba)
+        )
+        geom.contype = geom.conaffinity = 0
+    hand = world.add_body(
+        name=PARTNER_HAND, pos=list(hand_pos - np.array([0, 0, 0.012])), mocap=True
+    )
+    _box(hand, "partner_palm", (0.02, 0.0, 0.0), (0.05, 0.045, 0.012), skin, collide=False)
+    arm = hand.add_geom(
+        name="partner_forearm",
+        type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+        fromto=[0.07, 0, 0, 0.38, 0.1, 0.05],
+        size=[0.035, 0, 0],
+        rgba=skin,
+    )
+    arm.contype = arm.conaffinity = 0
+    clutter = world.add_body(name="clutter", pos=[1.35, 0, 0])
+    _box(clutter, "clutter_table", (0, 0, 0.4), (0.2, 0.8, 0.4), (0.5, 0.45, 0.4, 1))
+    for i in range(6):
+        size = rng.uniform(0.03, 0.12, 3)
+        pos = (rng.uniform(-0.1, 0.1), rng.uniform(-0.7, 0.7), 0.8 + size[2])
+        _box(clutter, f"clutter{i}", pos, size, (*rng.uniform(0.1, 0.95, 3), 1), collide=False)
+
+
+def build_scene(
+    scenario: str, obj: ObjectSpec, rng: np.random.Generator, *, use_mesh: bool = False
+) -> tuple[mujoco.MjModel, SceneInfo]:
+    """Compile the prosthesis, the scene of `scenario` and `obj` placed at a random pose."""
+    if scenario not in SCENARIOS:
+        raise HannesError(f"unknown scenario {scenario!r}; valid: {', '.join(SCENARIOS)}")
+    spec = mujoco.MjSpec.from_string(prosthesis_xml())
+    spec.visual.map.znear = 0.0003  # relative to the extent: 0.6 mm, below the required 1 mm
+    spec.visual.map.zfar = 5.0
+    spec.stat.extent = 2.0
+    spec.visual.quality.shadowsize = 0
+    spec.visual.quality.offsamples = 0
+    _lighting(spec, rng)
+    _room(spec, rng)
+    yaw = (
+        rng.uniform(-np.pi, np.pi)
+        if _is_round(obj)
+        else _narrow_along_x(obj) + rng.uniform(-0.3, 0.3)
+    )
+    roll = pitch = 0.0
+    x, y = SITE_X + rng.uniform(-0.04, 0.04), rng.uniform(-0.06, 0.06)
+    if scenario == "table":
+        support = _table(spec, rng)
+    elif scenario == "shelf":
+        support = _shelf(spec, rng)
+        x = SITE_X + rng.uniform(-0.02, 0.03)
+    else:
+        support = rng.uniform(*HANDOVER_HEIGHT)
+        roll, pitch = rng.uniform(-0.25, 0.25), rng.uniform(-0.2, 0.2)
+        _partner(spec, rng, np.array([x, y, support]))
+    quat = _quat_from_euler(roll, pitch, yaw)
+    pos = np.array([x, y, support + 0.0005])
+    add_object(
+        spec.worldbody, obj, name=OBJECT_BODY, pos=pos, quat=quat, use_mesh=use_mesh, spec=spec
+    )
+    if scenario == "handover":
+        weld = spec.add_equality(
+            name=HANDOVER_WELD, type=mujoco.mjtEq.mjEQ_WELD, name1=PARTNER_HAND, name2=OBJECT_BODY
+        )
+        weld.objtype = mujoco.mjtObj.mjOBJ_BODY
+    spec.worldbody.add_camera(
+        name="external", pos=[SITE_X - 0.1, -1.0, 1.45], xyaxes=[1, 0, 0, 0, 0.55, 0.83]
+    )
+    model = spec.compile()
+    info = SceneInfo(scenario, obj.name, pos, quat, support, obj.half_extents(), roll, pitch)
+    return model, info
+
+
+def _narrow_along_x(obj: ObjectSpec) -> float:
+    """Yaw that turns the object's narrower horizontal side along the hand's grip axis (x)."""
+    hx, hy, _ = obj.half_extents()
+    return np.pi / 2 if hx > hy else 0.0
+
+
+def _is_round(obj: ObjectSpec) -> bool:
+    hx, hy, _ = obj.half_extents()
+    return abs(hx - hy) < 0.15 * max(hx, hy)

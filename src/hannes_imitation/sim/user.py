@@ -1,0 +1,85 @@
+"""The simulated user: moves the forearm towards the object, waits for the hand, then lifts.
+
+Like the paper's trials: the hand starts 30-50 cm from the object, approaches along a noisy path
+at a varied speed, slows down for the last centimetres along the palm's approach direction,
+stops at the grasp pose and, once the hand has closed on the object (or after a timeout), lifts
+it about 15 cm. The user only moves the forearm; wrist and fingers belong to the policy.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from ..device import CONTROL_PERIOD_S
+from .grasp import GraspPlan
+
+FINAL_APPROACH = 0.07  # m travelled along the approach direction at the end, slowly
+LIFT_HEIGHT = 0.15
+LIFT_SPEED = 0.15  # m/s
+WAIT_TIMEOUT_S = 4.0  # the user lifts anyway when the hand has not closed by then
+CLOSED_UNITS = 90.0  # hand encoder reading taken as "closed" in free air
+STALL_UNITS = 20.0  # ...or above this and no longer moving: closed on the object
+
+
+def _min_jerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10 - 15 * s + 6 * s**2)
+
+
+class SimulatedUser:
+    """Forearm targets (wrist position, yaw, pitch) over time for one grasp."""
+
+    def __init__(self, plan: GraspPlan, object_pos: np.ndarray, rng: np.random.Generator):
+        self.plan = plan
+        self.target = plan.wrist_target
+        self.pre = self.target - plan.approach * FINAL_APPROACH
+        back = -plan.approach + np.array([-0.6, -0.3, 0.5])
+        back /= np.linalg.norm(back)
+        for _ in range(20):  # a start 30-50 cm from the object
+            start = self.pre + back * rng.uniform(0.15, 0.35) + rng.normal(0, 0.04, 3)
+            if 0.30 <= np.linalg.norm(start - object_pos) <= 0.50:
+                break
+        self.start = start
+        self.speed = rng.uniform(0.12, 0.25)
+        self.final_speed = rng.uniform(0.04, 0.07)
+        self.wobble = rng.normal(0, 0.02, 3)  # the path's sideways bow
+        self.t_travel = np.linalg.norm(self.pre - self.start) / self.speed
+        self.t_final = FINAL_APPROACH / self.final_speed
+        self.reaction_s = rng.uniform(0.15, 0.35)
+        self.lift_started: float | None = None
+        self._closed_since: float | None = None
+        self._hand_history: deque[float] = deque(maxlen=int(0.3 / CONTROL_PERIOD_S))
+
+    @property
+    def arrival_time(self) -> float:
+        return self.t_travel + self.t_final
+
+    @property
+    def lifting(self) -> bool:
+        return self.lift_started is not None
+
+    def _hand_closed(self, hand_units: float) -> bool:
+        self._hand_history.append(hand_units)
+        if hand_units >= CLOSED_UNITS:
+            return True
+        full = len(self._hand_history) == self._hand_history.maxlen
+        return full and hand_units > STALL_UNITS and hand_units - self._hand_history[0] < 1.0
+
+    def update(self, t: float, hand_units: float) -> np.ndarray:
+        """The wrist position the user aims for at time `t`, given what the hand encoder shows."""
+        if not self.lifting and t >= self.arrival_time:
+            if self._closed_since is None and self._hand_closed(hand_units):
+                self._closed_since = t
+            closed = self._closed_since is not None and t - self._closed_since >= self.reaction_s
+            if closed or t - self.arrival_time >= WAIT_TIMEOUT_S:
+                self.lift_started = t
+        if self.lifting:
+            s = _min_jerk((t - self.lift_started) * LIFT_SPEED / LIFT_HEIGHT)
+            return self.target + np.array([0, 0, LIFT_HEIGHT * s])
+        if t < self.t_travel:
+            s = _min_jerk(t / self.t_travel)
+            return self.start + (self.pre - self.start) * s + self.wobble * np.sin(np.pi * s)
+        s = _min_jerk((t - self.t_travel) / self.t_final)
+        return self.pre + (self.target - self.pre) * s
