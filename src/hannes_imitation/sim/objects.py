@@ -32,7 +32,9 @@ from ..tasks import SEEN_OBJECTS, UNSEEN_OBJECTS
 
 #: Contact parameters that hold objects in the hand (1 ms timestep, elliptic cones, impratio 10).
 CONDIM = 4
-FRICTION = (1.0, 0.02, 0.001)  # sliding, torsional, rolling (rolling needs condim 6)
+# Sliding, torsional, rolling. Rolling friction only acts with condim 6 (a pair uses the larger
+# condim of its two geoms): a condim-6 table stops tipped tall boxes rocking on their edges sooner.
+FRICTION = (1.0, 0.02, 0.001)
 SOLREF = (0.005, 1.0)
 GEOM_GROUP = 2  # visible by default; segmentation renders find an object by its geom names
 
@@ -248,12 +250,15 @@ def _drill() -> list[Primitive]:
 
 
 def _mustard() -> list[Primitive]:
-    """Stadium cross-section body (box + two half-round sides) and a cap."""
-    body_h = 0.0725
+    """Stadium cross-section body (box + two half-round sides) on a 1 mm flat foot, and a cap."""
+    foot = 0.0005  # half-height; see _with_handle for why standing cylinders get a foot
+    body_h = 0.0725 - foot
+    z = 2 * foot + body_h
     return [
-        _box(0.0175, 0.025, body_h, (0, 0, body_h)),
-        _cyl(0.025, body_h, (-0.0175, 0, body_h)),
-        _cyl(0.025, body_h, (0.0175, 0, body_h)),
+        _box(0.03, 0.02, foot, (0, 0, foot)),
+        _box(0.0175, 0.025, body_h, (0, 0, z)),
+        _cyl(0.025, body_h, (-0.0175, 0, z)),
+        _cyl(0.025, body_h, (0.0175, 0, z)),
         _cyl(0.016, 0.015, (0, 0, 0.16), rgba=(0.95, 0.75, 0.1, 1)),
     ]
 
