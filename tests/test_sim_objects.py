@@ -258,6 +258,7 @@ def test_missing_mesh_is_refused_with_the_path():
     spec = mujoco.MjSpec()
     with pytest.raises(HannesError, match=r"ghost: mesh file /no\.stl is missing"):
         add_object(spec.worldbody, obj, name="g", pos=(0, 0, 0), use_mesh=True, spec=spec)
+    assert spec.compile().nbody == 1  # nothing half-added
     bare = ObjectSpec("bare", "", 0.1, (1, 1, 1, 1), obj.primitives)
     with pytest.raises(HannesError, match="bare has no mesh"):
         bare.half_extents(use_mesh=True)

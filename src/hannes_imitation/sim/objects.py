@@ -456,9 +456,6 @@ _TABLE = {
     ),
 }
 
-#: Published masses in kg, the catalogue's source of truth (tests check the models against it).
-MASSES: dict[str, float] = {name: row[1] / 1000 for name, row in _TABLE.items()}
-
 
 def _catalogue_entry(name: str, row) -> ObjectSpec:
     description, grams, rgba, prims, yaw = row
@@ -524,14 +521,16 @@ def add_object(
     among primitives by volume. The mesh option needs `spec` to register the mesh asset; MuJoCo
     collides meshes by their convex hull, so open shapes (cups, bowl) become closed with it.
     """
-    body = parent.add_body(name=name, pos=list(pos), quat=list(quat))
-    body.add_freejoint(name=f"{name}/free")
-    contact = {"condim": CONDIM, "friction": FRICTION, "solref": SOLREF, "group": GEOM_GROUP}
-    if use_mesh or not obj.primitives:
+    mesh_only = use_mesh or not obj.primitives
+    if mesh_only:  # check before touching the spec, so a refusal leaves it as it was
         if spec is None:
             raise ValueError("add_object(use_mesh=True) needs spec= to register the mesh asset")
         path = _mesh_file(obj)
         geom_pos, geom_quat, _ = _mesh_placement(path, obj.mesh_yaw)
+    body = parent.add_body(name=name, pos=list(pos), quat=list(quat))
+    body.add_freejoint(name=f"{name}/free")
+    contact = {"condim": CONDIM, "friction": FRICTION, "solref": SOLREF, "group": GEOM_GROUP}
+    if mesh_only:
         mesh = spec.add_mesh(name=f"{name}/mesh", file=path)
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX  # scans need not be watertight
         body.add_geom(
