@@ -340,6 +340,15 @@ def test_bad_objects_file_gets_one_clear_line(tmp_path, content, message):
     assert str(path) in str(err.value)
 
 
+def test_objects_file_with_a_broken_mesh(tmp_path):
+    (tmp_path / "bad.stl").write_text("solid nothing\nendsolid\n")  # MuJoCo reads binary STL only
+    path = tmp_path / "objects.json"
+    path.write_text(json.dumps([{**GOOD, "mesh": "bad.stl"}]))
+    with pytest.raises(HannesError, match=r"object 1: cannot load mesh .*bad\.stl: .*STL") as err:
+        load_objects_file(path)
+    assert "\n" not in str(err.value)
+
+
 def test_unreadable_objects_file(tmp_path):
     with pytest.raises(HannesError, match=r"cannot read objects file .*missing\.json"):
         load_objects_file(tmp_path / "missing.json")

@@ -20,6 +20,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import numbers
 from dataclasses import asdict, dataclass
 from functools import cache
 from pathlib import Path
@@ -133,6 +134,8 @@ class ObjectSpec:
         _check_rgba(self.rgba)
         if not self.primitives and not self.mesh:
             raise HannesError(f"{self.name}: needs primitives or a mesh")
+        if not _finite(self.mesh_yaw):
+            raise HannesError(f"{self.name}: mesh_yaw must be a number of degrees")
 
     def half_extents(self, use_mesh: bool = False) -> tuple[float, float, float]:
         """Half extents (m) of the bounding box in the object's frame (of the mesh if `use_mesh`).
@@ -146,7 +149,7 @@ class ObjectSpec:
 
 
 def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def _check_rgba(rgba) -> None:
@@ -494,8 +497,9 @@ def _mesh_placement(path: str, yaw: float):
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="m")
     try:
         model = spec.compile()
-    except ValueError as e:
-        raise HannesError(f"cannot load mesh {path}: {e}") from None
+    except ValueError as e:  # MuJoCo's message: the reason, then which element
+        reason = str(e).splitlines()[0].removeprefix("Error: ")
+        raise HannesError(f"cannot load mesh {path}: {reason}") from None
     # MuJoCo stores vertices in the mesh's inertial frame; undo that to get the file's frame.
     vert = model.mesh_vert.reshape(-1, 3) @ _rotation(model.mesh_quat[0]).T + model.mesh_pos[0]
     quat = _yaw_quat(yaw)
@@ -621,8 +625,8 @@ def _object_from_json(entry, folder: Path) -> ObjectSpec:
         mesh=mesh,
         mesh_yaw=entry.get("mesh_yaw", 0.0),
     )
-    if not _finite(obj.mesh_yaw):
-        raise HannesError("'mesh_yaw' must be a number of degrees")
+    if obj.mesh:
+        obj.half_extents(use_mesh=True)  # loads the mesh now, so a bad one is reported here
     return obj
 
 
