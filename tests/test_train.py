@@ -1,11 +1,13 @@
 """The training loop on a tiny store: it learns, it resumes exactly, its CLI reports bad input."""
 
 import json
+import math
 
 import pytest
 import torch
 
 from hannes_imitation.cli import main
+from hannes_imitation.errors import HannesError
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.train import BEST, LAST, SPLIT_FILE, STATE_FILE, train
@@ -53,6 +55,23 @@ def test_two_plus_two_epochs_equal_four(store, tmp_path):
         torch.testing.assert_close(b["model"][key], value, rtol=1e-5, atol=1e-6)
     for x, y in zip(a["ema"]["shadow_params"], b["ema"]["shadow_params"], strict=True):
         torch.testing.assert_close(y, x, rtol=1e-5, atol=1e-6)
+
+
+def test_options_train_bf16_random_crop_batch_norm_ddim(store, tmp_path):
+    options = {"epochs": 1, "mixed_precision": "bf16", "crop_shape": (28, 28)}
+    options |= {"vision_norm": "batch", "sampler": "ddim", "num_inference_steps": 4}
+    result = train(
+        store, tmp_path / "run", PolicyConfig(**{**TINY.to_dict(), **options}), progress=False
+    )
+    assert math.isfinite(result.history[0]["train_loss"])
+    assert math.isfinite(result.history[0]["val_action_error"])
+
+
+def test_episodes_too_short_for_a_window_are_refused_before_writing(tmp_path):
+    store = write_tiny_store(tmp_path / "short.zarr", n_episodes=3, length=3)
+    with pytest.raises(HannesError, match="at least 4 steps"):
+        train(store, tmp_path / "run", TINY, progress=False)
+    assert not (tmp_path / "run").exists()
 
 
 def test_cli_trains_and_reports_bad_input_with_exit_2(store, tmp_path, capsys):

@@ -57,6 +57,7 @@ class _Run:
             EpisodeSplit,
             dataset_fingerprint,
             episode_identities,
+            episode_windows,
             split_episodes,
         )
         from .policy.normalizer import fit_normalizer
@@ -84,6 +85,20 @@ class _Run:
             self.split = EpisodeSplit.load(run_dir / SPLIT_FILE, identities)
         else:
             self.split = split_episodes(identities, self.config.val_ratio, self.config.split_seed)
+        c = self.config
+        self.windows = {}
+        for part in ("train", "val"):
+            episodes = getattr(self.split, part)
+            self.windows[part] = episode_windows(
+                self.store, episodes, c.obs_steps, c.horizon, c.action_steps
+            )
+            if len(self.windows[part]) == 0:
+                shortest = c.horizon - c.obs_steps - c.action_steps + 2
+                raise HannesError(
+                    f"the {part} episodes give no training window: "
+                    f"episodes need at least {shortest} steps"
+                )
+        if not resume:
             run_dir.mkdir(parents=True, exist_ok=True)
             self.split.save(run_dir / SPLIT_FILE, self.store, identities)
             (run_dir / CONFIG_FILE).write_text(self.config.to_json())
@@ -91,17 +106,14 @@ class _Run:
             (run_dir / RUN_FILE).write_text(json.dumps(run_info, indent=2))
         self.normalizer = fit_normalizer(self.store, self.split.train)
 
-    def loader(self, episodes, shuffle_seed: int | None):
+    def loader(self, part: str, shuffle_seed: int | None):
         import torch
         from torch.utils.data import DataLoader
 
-        from .data.windows import WindowDataset, episode_windows
+        from .data.windows import WindowDataset
 
         c = self.config
-        windows = episode_windows(self.store, episodes, c.obs_steps, c.horizon, c.action_steps)
-        if len(windows) == 0:
-            raise HannesError(f"episodes {list(episodes)[:5]}... are too short for a window")
-        data = WindowDataset(self.store.path, windows, c.obs_steps, c.horizon)
+        data = WindowDataset(self.store.path, self.windows[part], c.obs_steps, c.horizon)
         sampler = _EpochPermutation(len(data), shuffle_seed) if shuffle_seed is not None else None
         return DataLoader(
             data,
@@ -179,8 +191,8 @@ def train(
 
     run = _Run(dataset, Path(run_dir), config, resume)
     c, dev = run.config, resolve_device(device)
-    train_loader = run.loader(run.split.train, shuffle_seed=c.seed)
-    val_loader = run.loader(run.split.val, shuffle_seed=None)
+    train_loader = run.loader("train", shuffle_seed=c.seed)
+    val_loader = run.loader("val", shuffle_seed=None)
 
     torch.manual_seed(c.seed)
     policy = DiffusionPolicy(c, run.normalizer).to(dev)
@@ -208,7 +220,7 @@ def train(
     step = result.epochs_done * len(train_loader)
     last_epoch = min(c.epochs, stop_after_epoch or c.epochs)
 
-    log = SummaryWriter(str(run.dir / "tensorboard"), purge_step=step)
+    log = SummaryWriter(str(run.dir / "tensorboard"), purge_step=step if resume else None)
     bar = tqdm(
         total=(last_epoch - result.epochs_done) * len(train_loader),
         disable=not progress,
