@@ -162,9 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
     synth.set_defaults(func=_cmd_synth)
 
     from . import train, validate
+    from .sim import commands as sim_commands
 
     train.register(commands)
     validate.register(commands)
+    sim_commands.register(commands)
     return parser
 
 

@@ -61,3 +61,31 @@ def scenario_of_label(label: dict) -> str:
             f"unknown scenario {stored!r}; stored scenarios are " + VALID_STORED_SCENARIOS
         )
     return SCENARIO_FROM_STORED[stored]
+
+
+def parse_scenarios(text: str) -> tuple[str, ...]:
+    """A comma list of scenario names, or ``all``."""
+    if text == "all":
+        return SCENARIOS
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    unknown = [s for s in names if s not in SCENARIOS]
+    if unknown or not names:
+        raise HannesError(
+            f"unknown scenario(s) {', '.join(unknown) or repr(text)}; valid: "
+            f"{', '.join(SCENARIOS)}, all"
+        )
+    return names
+
+
+def parse_objects(text: str) -> tuple[str, ...]:
+    """``seen`` (alias ``train``), ``unseen``, ``all``, or a comma list of YCB ids."""
+    if text in OBJECT_SETS:
+        return OBJECT_SETS[text]
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    unknown = [s for s in names if s not in OBJECT_SETS["all"]]
+    if unknown or not names:
+        raise HannesError(
+            f"unknown object(s) {', '.join(unknown) or repr(text)}; use seen, unseen, all or "
+            "ids from: " + ", ".join(OBJECT_SETS["all"])
+        )
+    return names

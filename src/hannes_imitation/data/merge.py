@@ -3,14 +3,12 @@
 Each camera frame becomes one step; the hand stream (references and encoders share its
 timestamps) contributes its nearest sample, or the frame is dropped when that sample is farther
 than the tolerance. Frames go through the same pipeline as at deployment (`frames`). The store
-is built under a hidden name and renamed into place at the end, so an interrupted merge never
-leaves a store at the output path.
+is built under a hidden name and renamed into place at the end (`building_store`), so an
+interrupted merge never leaves a store at the output path.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,7 +22,7 @@ from ..frames import to_policy_frames
 from .align import Alignment, align
 from .raw import RawDemo, read_raw_demo
 from .schema import IMAGE_KEY
-from .store import StoreWriter
+from .store import StoreWriter, building_store
 from .zarr_io import is_zarr_group
 
 DEFAULT_TOLERANCE_PERIODS = 1.5
@@ -148,46 +146,28 @@ def merge(
     progress: bool = True,
 ) -> MergeReport:
     """Merge raw recordings into a new dataset store at `out`; see the module docstring."""
-    out = Path(out)
     if not tolerance_s > 0:
         raise HannesError(f"tolerance must be positive, got {tolerance_s}")
-    if out.exists() and not overwrite:
+    out = Path(out)
+    if out.exists() and not overwrite:  # before any work: the same check building_store makes
         raise HannesError(f"{out} already exists; pass --overwrite to replace it")
     demos = find_demos(inputs)
     if not demos:
         raise HannesError("no demonstration recordings found in " + ", ".join(map(str, inputs)))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.with_name(f".{out.name}.merging-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
     report = MergeReport(out=out, tolerance_s=tolerance_s, demos=[])
-    try:
-        with StoreWriter.create(staging) as writer:
-            for path in tqdm(demos, desc="merge", unit="demo", disable=not progress):
-                report.demos.append(_merge_one(path, writer, tolerance_s))
-                if on_demo:
-                    on_demo(report.demos[-1])
-            if report.n_merged == 0:
-                raise HannesError(f"no usable demos: kept 0 of {len(demos)}")
-            writer.annotate(
-                "merge",
-                {
-                    "alignment": "nearest hand sample to each camera frame",
-                    "tolerance_s": tolerance_s,
-                    "demos": [asdict(d) for d in report.demos],
-                },
-            )
-        _replace_dir(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    with building_store(out, overwrite=overwrite) as writer:
+        for path in tqdm(demos, desc="merge", unit="demo", disable=not progress):
+            report.demos.append(_merge_one(path, writer, tolerance_s))
+            if on_demo:
+                on_demo(report.demos[-1])
+        if report.n_merged == 0:
+            raise HannesError(f"no usable demos: kept 0 of {len(demos)}")
+        writer.annotate(
+            "merge",
+            {
+                "alignment": "nearest hand sample to each camera frame",
+                "tolerance_s": tolerance_s,
+                "demos": [asdict(d) for d in report.demos],
+            },
+        )
     return report
-
-
-def _replace_dir(new: Path, target: Path) -> None:
-    """Move `new` to `target`, replacing an old `target` only once `new` is complete."""
-    if target.exists():
-        trash = target.with_name(f".{target.name}.replaced-{os.getpid()}")
-        target.rename(trash)
-        new.rename(target)
-        shutil.rmtree(trash)
-    else:
-        new.rename(target)

@@ -12,7 +12,8 @@ import fcntl
 import json
 import os
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -289,3 +290,27 @@ class StoreWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+@contextmanager
+def building_store(path: str | Path, *, overwrite: bool = False) -> Iterator[StoreWriter]:
+    """A new store that appears at `path` only when the block completes: built under a hidden
+    name, then renamed into place (replacing an old store only if `overwrite`)."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise HannesError(f"{path} already exists; pass --overwrite to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = path.with_name(f".{path.name}.building-{os.getpid()}")
+    shutil.rmtree(staging, ignore_errors=True)
+    try:
+        with StoreWriter.create(staging) as writer:
+            yield writer
+        if path.exists():
+            trash = path.with_name(f".{path.name}.replaced-{os.getpid()}")
+            path.rename(trash)
+            staging.rename(path)
+            shutil.rmtree(trash)
+        else:
+            staging.rename(path)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)

@@ -18,7 +18,7 @@ from .hand import PALM_HALF, PALM_OFFSET
 from .scene import SceneInfo
 
 TALL_OBJECT = 0.11  # objects at least this tall (m) are taken from the side
-PALM_CLEARANCE = 0.011  # palm surface to object at closing time (8-15 mm works)
+PALM_CLEARANCE = 0.004  # palm surface to object at closing time
 SIDE_GRASP_HEIGHT = 0.065  # highest point of a side grasp above the object's base
 
 

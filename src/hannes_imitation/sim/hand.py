@@ -28,10 +28,18 @@ FINGER_Z = (-0.032, -0.011, 0.011, 0.032)  # finger positions across the palm wi
 FINGER_RADIUS = 0.0085
 PHALANX = (0.05, 0.04)  # proximal, distal phalanx lengths of a finger
 THUMB_PHALANX = (0.045, 0.035)
+THUMB_OPEN_DEG = 30.0  # the open thumb's lean out of the palm plane
+FINGER_OPEN_DEG = 15.0  # the open fingers' curl: a relaxed hand, as the Hannes rest pose
 JOINT_CLOSED_RAD = math.radians(95.0)  # each hand joint's flexion when the hand is fully closed
-N_HAND_JOINTS = 2 * len(FINGER_Z) + 2
-#: Tendon length (sum of hand joint angles) at 100 hand units.
-TENDON_CLOSED = N_HAND_JOINTS * JOINT_CLOSED_RAD
+#: Tendon coefficient of each hand joint: the thumb's joints get three times the torque of a
+#: finger joint, so the thumb holds its own against four fingers instead of being pushed away.
+TENDON_COEF = {
+    **{f"finger{i}_{j}": 1.0 for i in range(len(FINGER_Z)) for j in ("mcp", "pip")},
+    "thumb_mcp": 3.0,
+    "thumb_pip": 3.0,
+}
+#: Tendon length (weighted sum of hand joint angles) at 100 hand units.
+TENDON_CLOSED = sum(TENDON_COEF.values()) * JOINT_CLOSED_RAD
 #: The user's servo gains and force limits: compliant enough not to crush, strong enough to lift.
 USER_KP, USER_FORCE = 1500.0, 60.0
 USER_ROT_KP, USER_TORQUE = 150.0, 15.0
@@ -52,12 +60,12 @@ def _camera_xml() -> str:
     )
 
 
-def _finger_xml(name: str, pos: str, axis: str, direction: int, lengths) -> str:
+def _finger_xml(name: str, pos: str, axis: str, direction: int, lengths, quat="1 0 0 0") -> str:
     """A two-phalanx finger pointing along `direction` * x, flexing towards the palm side."""
     proximal, distal = lengths
     sign = direction
     return f"""
-        <body name="{name}_1" pos="{pos}">
+        <body name="{name}_1" pos="{pos}" quat="{quat}">
           <joint name="{name}_mcp" class="hand_joint" axis="{axis}"/>
           <geom name="{name}_p1" class="finger" fromto="0 0 0 {sign * proximal} 0 0"/>
           <body name="{name}_2" pos="{sign * proximal} 0 0">
@@ -71,14 +79,30 @@ def prosthesis_xml() -> str:
     """The forearm, wrist and hand as an MJCF document to build scenes on."""
     fe_lo, fe_hi = WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100
     ps_lo, ps_hi = WRIST_PS_RANGE_DEG
+    curl = math.radians(FINGER_OPEN_DEG) / 2
     fingers = "".join(
-        _finger_xml(f"finger{i}", f"{PALM_HALF[0]} 0.004 {z}", "0 0 1", +1, PHALANX)
+        _finger_xml(
+            f"finger{i}",
+            f"{PALM_HALF[0]} 0.004 {z}",
+            "0 0 1",
+            +1,
+            PHALANX,
+            quat=f"{math.cos(curl):.6f} 0 0 {math.sin(curl):.6f}",
+        )
         for i, z in enumerate(FINGER_Z)
     )
-    thumb = _finger_xml("thumb", f"{-PALM_HALF[0]} 0.004 0", "0 0 -1", -1, THUMB_PHALANX)
-    hand_joints = [f"finger{i}_{j}" for i in range(len(FINGER_Z)) for j in ("mcp", "pip")]
-    hand_joints += ["thumb_mcp", "thumb_pip"]
-    tendon = "".join(f'<joint joint="{j}" coef="1"/>' for j in hand_joints)
+    # The open thumb leans out of the palm, so that it clears the wrist and the object under the
+    # palm, and sweeps under the object as it closes.
+    half = math.radians(THUMB_OPEN_DEG) / 2
+    thumb = _finger_xml(
+        "thumb",
+        f"{-PALM_HALF[0]} 0.004 0",
+        "0 0 -1",
+        -1,
+        THUMB_PHALANX,
+        quat=f"{math.cos(half):.6f} 0 0 {-math.sin(half):.6f}",
+    )
+    tendon = "".join(f'<joint joint="{j}" coef="{c}"/>' for j, c in TENDON_COEF.items())
     return f"""
 <mujoco model="hannes_prosthesis">
   <compiler angle="degree" autolimits="true"/>
@@ -151,6 +175,8 @@ def prosthesis_xml() -> str:
     <exclude body1="palm" body2="finger2_1"/>
     <exclude body1="palm" body2="finger3_1"/>
     <exclude body1="palm" body2="thumb_1"/>
+    <exclude body1="wrist_ps" body2="thumb_1"/>
+    <exclude body1="wrist_ps" body2="thumb_2"/>
   </contact>
 </mujoco>
 """

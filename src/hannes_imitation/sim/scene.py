@@ -199,6 +199,8 @@ def build_scene(
             name=HANDOVER_WELD, type=mujoco.mjtEq.mjEQ_WELD, name1=PARTNER_HAND, name2=OBJECT_BODY
         )
         weld.objtype = mujoco.mjtObj.mjOBJ_BODY
+        # anchor 0, relative pose all zeros = "keep the pose the two bodies start in"
+        weld.data = [0.0] * 10 + [1.0, 0.0]
     spec.worldbody.add_camera(
         name="external", pos=[SITE_X - 0.1, -1.0, 1.45], xyaxes=[1, 0, 0, 0, 0.55, 0.83]
     )

@@ -1,0 +1,181 @@
+"""`hannes sim collect`: expert demonstrations in the simulation, written as a dataset store.
+
+Each demonstration is one expert trial: the store gets, per control tick, the palm image and
+encoders the device would give and the command the expert sent on seeing them (the authors'
+pairing: the reference at the same step as the newest observation). A demo ends half a second
+after the grasp succeeded, or at the 10 s limit. Episode seeds depend only on (base seed,
+scenario, object, index), so any selection of the design reproduces the same demos. Workers run
+trials in parallel; the main process appends finished demos to the store in design order; the
+store appears at its path only when the collection is complete.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import zlib
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..device import DOFS, ENCODED_DOFS
+from ..errors import HannesError
+from ..tasks import STORED_SCENARIO
+from .env import CONTROL_PERIOD_S, GraspSim
+from .expert import ScriptedExpert
+
+TAIL_AFTER_SUCCESS_S = 0.5
+HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
+
+
+def episode_seed(base_seed: int, scenario: str, object_name: str, index: int) -> int:
+    return zlib.crc32(f"{base_seed}/{scenario}/{object_name}/{index}".encode())
+
+
+@dataclass
+class Demo:
+    scenario: str
+    object_name: str
+    index: int
+    seed: int
+    success: bool
+    sim_invalid: str | None
+    images: np.ndarray  # (T, 96, 128, 3)
+    encoders: np.ndarray  # (T, 2)
+    actions: np.ndarray  # (T, 3)
+    raw_frames: list[np.ndarray] | None = None
+
+    def label(self) -> dict:
+        return {
+            "scenario": STORED_SCENARIO[self.scenario],
+            "object": self.object_name,
+            "seed": self.seed,
+            "index": self.index,
+            "success": self.success,
+            "source": "sim",
+        }
+
+    def episode(self) -> dict[str, np.ndarray]:
+        episode = {"image_in_hand": self.images}
+        episode.update({d.action_key: self.actions[:, i] for i, d in enumerate(DOFS)})
+        episode.update({d.encoder_key: self.encoders[:, i] for i, d in enumerate(ENCODED_DOFS)})
+        return episode
+
+
+def run_demo(
+    scenario: str, object_name: str, index: int, base_seed: int = 0, raw: bool = False
+) -> Demo:
+    """One expert demonstration, recorded at the control rate."""
+    seed = episode_seed(base_seed, scenario, object_name, index)
+    sim = GraspSim(scenario, object_name, seed, raw_frames=raw)
+    expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
+    images, encoders, actions, raw_frames = [], [], [], []
+    observation = sim.observe()
+    success_at = None
+    try:
+        while not sim.done:
+            command = expert.act(sim)
+            images.append(observation.image)
+            encoders.append(observation.encoders)
+            actions.append(command)
+            if raw:
+                raw_frames.append(observation.raw_frame)
+            observation = sim.step(command)
+            if sim.status.success and success_at is None:
+                success_at = sim.time
+            if success_at is not None and sim.time - success_at >= TAIL_AFTER_SUCCESS_S:
+                break
+    finally:
+        sim.close()
+    return Demo(
+        scenario,
+        object_name,
+        index,
+        seed,
+        sim.status.success,
+        sim.status.sim_invalid,
+        np.stack(images),
+        np.stack(encoders),
+        np.stack(actions),
+        raw_frames if raw else None,
+    )
+
+
+def _run_job(job: tuple) -> Demo:
+    return run_demo(*job)
+
+
+def write_raw_demo(demo: Demo, path: Path) -> None:
+    """The demo in the authors' raw layout (frames upside down, BGR), as a recorder writes it."""
+    from ..data.raw import RawDemoWriter
+
+    times = np.arange(len(demo.actions)) * CONTROL_PERIOD_S
+    with RawDemoWriter(path, demo.label()) as writer:
+        writer.add_states(
+            times - HAND_PACKET_LAG_S,
+            {d.name: demo.actions[:, i] for i, d in enumerate(DOFS)},
+            {d.name: demo.encoders[:, i] for i, d in enumerate(ENCODED_DOFS)},
+        )
+        for t, frame in zip(times, demo.raw_frames, strict=True):
+            writer.add_frames(t, frame)
+
+
+def demos(jobs: Sequence[tuple], workers: int) -> Iterator[Demo]:
+    """Run jobs, in parallel when `workers` > 1, yielding demos in job order."""
+    if workers <= 1:
+        yield from map(_run_job, jobs)
+        return
+    # forkserver: the renderer's EGL context does not survive a fork
+    context = multiprocessing.get_context("forkserver")
+    with context.Pool(workers) as pool:
+        yield from pool.imap(_run_job, jobs)
+
+
+def collect(
+    scenarios: Sequence[str],
+    objects: Sequence[str],
+    episodes_per_object: int,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    seed: int = 0,
+    raw_dir: str | Path | None = None,
+    keep_failures: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
+    from ..data.store import building_store
+
+    if episodes_per_object < 1:
+        raise HannesError("--episodes-per-object must be at least 1")
+    out = Path(out)
+    raw_dir = Path(raw_dir) if raw_dir else None
+    jobs = [
+        (s, o, k, seed, raw_dir is not None)
+        for s in scenarios
+        for o in objects
+        for k in range(episodes_per_object)
+    ]
+    summary = {"trials": len(jobs), "kept": 0, "failed": [], "sim_invalid": []}
+    with building_store(out, overwrite=overwrite) as writer:
+        bar = tqdm(
+            demos(jobs, workers), total=len(jobs), desc="collect", unit="demo", disable=not progress
+        )
+        for demo in bar:
+            name = f"{demo.scenario}/{demo.object_name}/{demo.index}"
+            if demo.sim_invalid:
+                summary["sim_invalid"].append(f"{name}: {demo.sim_invalid}")
+            elif not demo.success:
+                summary["failed"].append(name)
+            if (demo.success and not demo.sim_invalid) or keep_failures:
+                writer.append(demo.episode(), demo.label())
+                summary["kept"] += 1
+                if raw_dir is not None:
+                    raw_dir.mkdir(parents=True, exist_ok=True)
+                    stem = f"{demo.scenario}_{demo.object_name}_{demo.index:03d}.zarr"
+                    write_raw_demo(demo, raw_dir / stem)
+            bar.set_postfix(kept=summary["kept"])
+    return summary

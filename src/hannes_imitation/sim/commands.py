@@ -1,0 +1,81 @@
+"""The `hannes sim` commands: collect demonstrations, render a trial."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def _cmd_collect(args) -> int:
+    from ..tasks import parse_objects, parse_scenarios
+    from .collect import collect
+
+    summary = collect(
+        parse_scenarios(args.scenarios),
+        parse_objects(args.objects),
+        args.episodes_per_object,
+        args.out,
+        workers=args.workers,
+        seed=args.seed,
+        raw_dir=args.raw,
+        keep_failures=args.keep_failures,
+        overwrite=args.overwrite,
+    )
+    for name in summary["failed"]:
+        print(f"expert failed: {name}")
+    for line in summary["sim_invalid"]:
+        print(f"sim_invalid: {line}")
+    print(f"kept {summary['kept']} of {summary['trials']} demos -> {args.out}")
+    if args.summary_json:
+        print(json.dumps(summary))
+    return 0
+
+
+def _cmd_render(args) -> int:
+    from ..tasks import parse_objects, parse_scenarios
+    from .render import render_trial
+
+    (scenario,) = parse_scenarios(args.scenario)
+    (object_name,) = parse_objects(args.object)
+    print(render_trial(scenario, object_name, args.seed, args.out))
+    return 0
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    sim = commands.add_parser("sim", help="the MuJoCo simulation of the prosthesis")
+    sub = sim.add_subparsers(dest="sim_command", required=True)
+
+    collect = sub.add_parser("collect", help="expert demonstrations into a dataset store")
+    collect.add_argument(
+        "--scenarios",
+        default="table,shelf,handover",
+        help="comma list of table, shelf, handover, or all",
+    )
+    collect.add_argument(
+        "--objects", default="train", help="seen (= train), unseen, all, or a comma list of YCB ids"
+    )
+    collect.add_argument("--episodes-per-object", type=int, default=10)
+    collect.add_argument("--out", required=True, help="dataset store to create")
+    collect.add_argument("--workers", type=int, default=1, help="parallel simulation processes")
+    collect.add_argument("--seed", type=int, default=0)
+    collect.add_argument(
+        "--raw",
+        default=None,
+        metavar="DIR",
+        help="also write raw recordings (authors' layout) into DIR",
+    )
+    collect.add_argument(
+        "--keep-failures",
+        action="store_true",
+        help="also store demos in which the expert failed (label success=false)",
+    )
+    collect.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    collect.add_argument("--summary-json", action="store_true", help="print a JSON summary")
+    collect.set_defaults(func=_cmd_collect)
+
+    render = sub.add_parser("render", help="palm and external views of an expert trial")
+    render.add_argument("--scenario", required=True)
+    render.add_argument("--object", required=True)
+    render.add_argument("--seed", type=int, default=0)
+    render.add_argument("--out", required=True, help="FILE.png (6 moments) or FILE.mp4")
+    render.set_defaults(func=_cmd_render)

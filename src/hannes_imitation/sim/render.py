@@ -1,0 +1,62 @@
+"""`hannes sim render`: pictures and videos of an expert trial, palm view beside external view.
+
+The palm view is the policy's 128x96 image (after the camera pipeline), enlarged: what the
+policy sees, not a nicer render of it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..device import CONTROL_RATE_HZ
+from ..errors import HannesError
+from .env import GraspSim
+from .expert import ScriptedExpert
+
+VIEW = (320, 240)
+MONTAGE_MOMENTS = 6
+
+
+def _panel(sim: GraspSim, palm_image: np.ndarray) -> np.ndarray:
+    palm = cv2.resize(palm_image, VIEW, interpolation=cv2.INTER_NEAREST)
+    external = sim.render("external", *VIEW)
+    panel = np.concatenate([palm, external], axis=1)
+    text = f"{sim.scenario} {sim.object_name} t={sim.time:4.2f}s hand={sim.hand_units():3.0f}"
+    cv2.putText(panel, text, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+    return panel
+
+
+def expert_trial_frames(scenario: str, object_name: str, seed: int) -> list[np.ndarray]:
+    """Panels (RGB) of every control tick of an expert trial."""
+    sim = GraspSim(scenario, object_name, seed)
+    expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
+    observation, panels = sim.observe(), []
+    while not sim.done:
+        panels.append(_panel(sim, observation.image))
+        observation = sim.step(expert.act(sim))
+    panels.append(_panel(sim, observation.image))
+    sim.close()
+    return panels
+
+
+def render_trial(scenario: str, object_name: str, seed: int, out: str | Path) -> Path:
+    """A PNG montage (6 moments, one per row) or an MP4 at the control rate."""
+    out = Path(out)
+    if out.suffix.lower() not in (".png", ".mp4"):
+        raise HannesError(f"{out}: the output must end in .png or .mp4")
+    panels = expert_trial_frames(scenario, object_name, seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix.lower() == ".png":
+        picks = np.linspace(0, len(panels) - 1, MONTAGE_MOMENTS).astype(int)
+        image = np.concatenate([panels[i] for i in picks], axis=0)
+        cv2.imwrite(str(out), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    else:
+        h, w = panels[0].shape[:2]
+        writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), CONTROL_RATE_HZ, (w, h))
+        for panel in panels:
+            writer.write(cv2.cvtColor(panel, cv2.COLOR_RGB2BGR))
+        writer.release()
+    return out
