@@ -7,3 +7,17 @@ a GPU) and must be set before mujoco is first imported, hence here.
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def _register() -> None:
+    import gymnasium
+
+    if "HannesGrasp-v0" not in gymnasium.registry:
+        gymnasium.register(
+            id="HannesGrasp-v0",
+            entry_point="hannes_imitation.sim.gym_env:HannesGraspEnv",
+            max_episode_steps=200,  # 10 s at 20 Hz
+        )
+
+
+_register()

@@ -90,9 +90,13 @@ class GraspSim:
         self._noise = np.random.default_rng(seed + 7919)
         self._renderer: mujoco.Renderer | None = None  # created on first use (fork-safe)
         self._ids()
+        # The wrist starts away from the grasp pose, but not so far that the palm camera loses
+        # the object: the policy has to see what it turns towards.
+        ps_lo, ps_hi = np.radians(WRIST_PS_RANGE_DEG)
+        fe_goal = wrist_fe_units(np.degrees(self.plan.fe_rad))
         self.initial_wrist = (
-            float(np.radians(rng.uniform(-60, 60))),  # P/S, rad
-            float(rng.uniform(25, 85)),  # F/E, units
+            float(np.clip(self.plan.ps_rad + np.radians(rng.uniform(-35, 35)), ps_lo, ps_hi)),
+            float(np.clip(fe_goal + rng.uniform(-25, 25), WRIST_FE.low, WRIST_FE.high)),
         )
         self.reset()
 
@@ -253,6 +257,23 @@ class GraspSim:
                 ) from exc
         self._renderer.update_scene(self.data, camera)
         return self._renderer.render()
+
+    def object_mask(
+        self,
+        camera: str = "palm_camera",
+        width: int = CAMERA.raw_width,
+        height: int = CAMERA.raw_height,
+    ) -> np.ndarray:
+        """Ground-truth segmentation: which pixels of an upright render show the object."""
+        self.render(camera, width, height)  # makes sure a renderer of this size exists
+        self._renderer.enable_segmentation_rendering()
+        try:
+            self._renderer.update_scene(self.data, camera)
+            ids = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        geom = ids[..., 1] == mujoco.mjtObj.mjOBJ_GEOM
+        return geom & (self.model.geom_bodyid[np.where(geom, ids[..., 0], 0)] == self._object)
 
     def observe(self) -> Observation:
         encoders = np.array([self.hand_units(), self.fe_units()])

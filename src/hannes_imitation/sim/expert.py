@@ -31,8 +31,9 @@ class ScriptedExpert:
         self.plan = sim.plan
         self.reaction_s = rng.uniform(0.15, 0.5)
         self.miss_rate = rng.uniform(0.0, 0.15)  # key repeats that do not register
-        # stop rotating when the next tick would overshoot by more than half a tick's travel
+        # a person lets go of the key within about one tick's travel of the goal
         self.ps_tolerance = np.radians(PS_SPEED * WRIST_PS_DEG_PER_S_PER_UNIT * CONTROL_PERIOD_S)
+        self.ps_tolerance *= rng.uniform(1.0, 1.5)
         self.fe_goal = wrist_fe_units(np.degrees(self.plan.fe_rad))
         self.rng = rng
         self.fe_ref = sim.fe_setpoint
@@ -47,7 +48,7 @@ class ScriptedExpert:
             return np.array([self.hand_ref, self.fe_ref, 0.0])
         ps_error = self.plan.ps_rad - sim.ps_angle
         ps = 0.0
-        if abs(ps_error) > self.ps_tolerance / 2 and self._key():
+        if abs(ps_error) > self.ps_tolerance and self._key():
             ps = float(np.sign(ps_error) * PS_SPEED)
         fe_error = self.fe_goal - self.fe_ref
         if abs(fe_error) >= STEP_UNITS / 2 and self._key():

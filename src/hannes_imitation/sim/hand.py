@@ -50,12 +50,13 @@ CONTACT = 'condim="4" friction="1 0.02 0.001" solref="0.005 1"'
 def _camera_xml() -> str:
     """The palm camera with the real camera's intrinsics at its raw resolution."""
     c = CAMERA
-    # MuJoCo's principal pixel is the offset of the principal point from the image centre.
+    # MuJoCo's principal pixel is the offset of the image centre from the principal point
+    # (measured: a positive value moves the projection of a point towards -u and -v).
     return (
         f'<camera name="palm_camera" pos="0 {PALM_HALF[1] + 0.0005:.4f} 0" '
         f'xyaxes="0 0 -1 1 0 0" resolution="{c.raw_width} {c.raw_height}" '
         f'focalpixel="{c.fx} {c.fy}" '
-        f'principalpixel="{c.cx - c.raw_width / 2:.2f} {c.cy - c.raw_height / 2:.2f}" '
+        f'principalpixel="{c.raw_width / 2 - c.cx:.2f} {c.raw_height / 2 - c.cy:.2f}" '
         f'sensorsize="{c.raw_width * 3e-6:.6f} {c.raw_height * 3e-6:.6f}"/>'
     )
 

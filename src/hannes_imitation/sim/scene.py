@@ -205,7 +205,9 @@ def build_scene(
         name="external", pos=[SITE_X - 0.1, -1.0, 1.45], xyaxes=[1, 0, 0, 0, 0.55, 0.83]
     )
     model = spec.compile()
-    info = SceneInfo(scenario, obj.name, pos, quat, support, obj.half_extents(), roll, pitch)
+    info = SceneInfo(
+        scenario, obj.name, pos, quat, support, obj.half_extents(use_mesh), roll, pitch
+    )
     return model, info
 
 

@@ -35,10 +35,10 @@ class SimulatedUser:
         self.plan = plan
         self.target = plan.wrist_target
         self.pre = self.target - plan.approach * FINAL_APPROACH
-        back = -plan.approach + np.array([-0.6, -0.3, 0.5])
-        back /= np.linalg.norm(back)
-        for _ in range(20):  # a start 30-50 cm from the object
-            start = self.pre + back * rng.uniform(0.15, 0.35) + rng.normal(0, 0.04, 3)
+        for _ in range(20):  # a start 30-50 cm from the object, roughly behind the palm
+            back = -plan.approach + rng.normal(0, 0.2, 3)
+            back /= np.linalg.norm(back)
+            start = self.pre + back * rng.uniform(0.2, 0.4)
             if 0.30 <= np.linalg.norm(start - object_pos) <= 0.50:
                 break
         self.start = start
