@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 from ..device import WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100, WRIST_PS_RANGE_DEG
@@ -83,25 +84,21 @@ def _best_wrist_angles(normal: np.ndarray, yaw: float, pitch: float, ps_hint: fl
 
 def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
     """The grasp for the object of `scene` with the user's forearm at `yaw`, `pitch`."""
-    hx, hy, hz = scene.half_extents
+    half = np.array(scene.half_extents)
+    rotation = np.zeros(9)
+    mujoco.mju_quat2Mat(rotation, scene.object_quat)
+    rotation = rotation.reshape(3, 3)
+    up = rotation[:, 2]
+    # the grasp aims at where the object's volume is, not at its bounding box's centre
+    centre = scene.object_pos + rotation @ np.array([*scene.centroid_xy, 0.0])
     tilt = rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch)
-    base = scene.object_pos
-    up = tilt @ np.array([0, 0, 1.0])
-    if 2 * hz >= TALL_OBJECT:
-        kind, normal = "side", tilt @ np.array([0, 1.0, 0])
-        ps_hint = 0.0
-        # half width of the object seen along the approach (world y), after its yaw
-        quat = scene.object_quat
-        yaw_obj = np.arctan2(
-            2 * (quat[0] * quat[3] + quat[1] * quat[2]), 1 - 2 * (quat[2] ** 2 + quat[3] ** 2)
-        )
-        width = abs(np.sin(yaw_obj)) * hx + abs(np.cos(yaw_obj)) * hy
-        axis_point = base + up * min(hz, SIDE_GRASP_HEIGHT)
-        surface = axis_point - normal * width
+    if 2 * half[2] >= TALL_OBJECT:
+        kind, normal, ps_hint = "side", tilt @ np.array([0, 1.0, 0]), 0.0
+        width = np.abs(rotation[1]) @ half  # the object's half width along the approach (y)
+        surface = centre + up * min(half[2], SIDE_GRASP_HEIGHT) - normal * width
     else:
-        kind, normal = "top", -up
-        ps_hint = np.pi / 2
-        surface = base + up * 2 * hz
+        kind, normal, ps_hint = "top", -up, np.pi / 2
+        surface = centre + up * 2 * half[2]
     palm_target = surface - normal * (PALM_CLEARANCE + PALM_HALF[1])
     ps, fe = _best_wrist_angles(normal, yaw, pitch, ps_hint)
     return GraspPlan(kind, palm_target, normal, ps, fe, yaw, pitch)

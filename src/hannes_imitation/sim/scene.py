@@ -41,6 +41,7 @@ class SceneInfo:
     half_extents: tuple[float, float, float]  # of the object, in its own frame
     tilt_roll: float  # the object's tilt about world x and y, rad (handover only)
     tilt_pitch: float
+    centroid_xy: np.ndarray  # where its volume is centred seen from above, object frame
 
 
 def _quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -173,11 +174,7 @@ def build_scene(
     spec.visual.quality.offsamples = 0
     _lighting(spec, rng)
     _room(spec, rng)
-    yaw = (
-        rng.uniform(-np.pi, np.pi)
-        if _is_round(obj)
-        else _narrow_along_x(obj) + rng.uniform(-0.3, 0.3)
-    )
+    yaw = _grasp_yaw(obj, rng)
     roll = pitch = 0.0
     x, y = SITE_X + rng.uniform(-0.04, 0.04), rng.uniform(-0.06, 0.06)
     if scenario == "table":
@@ -206,17 +203,44 @@ def build_scene(
     )
     model = spec.compile()
     info = SceneInfo(
-        scenario, obj.name, pos, quat, support, obj.half_extents(use_mesh), roll, pitch
+        scenario,
+        obj.name,
+        pos,
+        quat,
+        support,
+        obj.half_extents(use_mesh),
+        roll,
+        pitch,
+        footprint(obj)[0],
     )
     return model, info
 
 
-def _narrow_along_x(obj: ObjectSpec) -> float:
-    """Yaw that turns the object's narrower horizontal side along the hand's grip axis (x)."""
-    hx, hy, _ = obj.half_extents()
-    return np.pi / 2 if hx > hy else 0.0
+def footprint(obj: ObjectSpec) -> tuple[np.ndarray, float, float]:
+    """Where the object's volume sits seen from above: its centroid (object frame, xy), the
+    angle of its long axis and how round it is (minor / major spread, 1 = round).
+
+    From a volume-weighted grid of points in each primitive's bounds, so an L-shaped drill is
+    long along its body, not square like its bounding box."""
+    points, weights = [], []
+    for prim in obj.primitives:
+        lo, hi = prim.bounds()
+        grid = np.stack(
+            np.meshgrid(*(np.linspace(a, b, 4) for a, b in zip(lo[:2], hi[:2], strict=True))), -1
+        )
+        points.append(grid.reshape(-1, 2))
+        weights.append(np.full(16, prim.volume() / 16))
+    points, weights = np.concatenate(points), np.concatenate(weights)
+    centroid = weights @ points / weights.sum()
+    spread = (points - centroid).T @ ((points - centroid) * weights[:, None]) / weights.sum()
+    values, vectors = np.linalg.eigh(spread)
+    major = vectors[:, 1]
+    return centroid, float(np.arctan2(major[1], major[0])), float(np.sqrt(values[0] / values[1]))
 
 
-def _is_round(obj: ObjectSpec) -> bool:
-    hx, hy, _ = obj.half_extents()
-    return abs(hx - hy) < 0.15 * max(hx, hy)
+def _grasp_yaw(obj: ObjectSpec, rng: np.random.Generator) -> float:
+    """A yaw that turns a long object across the hand's grip axis (x); any yaw if round."""
+    _, long_axis, roundness = footprint(obj)
+    if roundness > 0.85:
+        return rng.uniform(-np.pi, np.pi)
+    return np.pi / 2 - long_axis + rng.uniform(-0.3, 0.3)

@@ -1,0 +1,115 @@
+"""Simulation benchmark: expert success per scenario x object, physics and rendering speed.
+
+Runs the scripted expert on N seeds per scenario x object (camera off: the expert is
+privileged), then times physics steps, palm-camera frames and whole recorded episodes on one
+core. Prints the figures and writes them as markdown (default benchmarks/results/sim.md).
+
+    .venv/bin/python benchmarks/bench_sim.py [--seeds 10] [--objects seen] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from hannes_imitation.sim.collect import episode_seed, run_demo
+from hannes_imitation.sim.env import PHYSICS_STEPS_PER_TICK, GraspSim
+from hannes_imitation.sim.expert import ScriptedExpert
+from hannes_imitation.tasks import SCENARIOS, parse_objects
+
+
+def expert_trial(job: tuple[str, str, int]) -> tuple[str, str, int, bool, str | None]:
+    scenario, object_name, index = job
+    sim = GraspSim(scenario, object_name, episode_seed(0, scenario, object_name, index),
+                   camera=False)
+    expert = ScriptedExpert(sim, np.random.default_rng(sim.seed + 1))
+    while not sim.done and not sim.status.success:
+        sim.step(expert.act(sim))
+    return scenario, object_name, index, sim.status.success, sim.status.sim_invalid
+
+
+def _timings() -> dict[str, float]:
+    sim = GraspSim("handover", "035_power_drill", 0, camera=False)
+    expert = ScriptedExpert(sim, np.random.default_rng(1))
+    t0 = time.perf_counter()
+    ticks = 0
+    while not sim.done:
+        sim.step(expert.act(sim))
+        ticks += 1
+    physics_rate = ticks * PHYSICS_STEPS_PER_TICK / (time.perf_counter() - t0)
+    frames = []
+    for _ in range(40):
+        t0 = time.perf_counter()
+        sim.observe()
+        frames.append(time.perf_counter() - t0)
+    sim.close()
+    t0 = time.perf_counter()
+    n = 3
+    for k in range(n):
+        run_demo("table", "013_apple", k)
+    episode_s = (time.perf_counter() - t0) / n
+    return {
+        "physics steps/s": physics_rate,
+        "palm frame ms (640x480 render + pipeline)": 1000 * float(np.median(frames[5:])),
+        "recorded episode s": episode_s,
+        "episodes/min/core": 60 / episode_s,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--objects", default="seen")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", default="benchmarks/results/sim.md")
+    args = parser.parse_args()
+    objects = parse_objects(args.objects)
+    jobs = [(s, o, k) for s in SCENARIOS for o in objects for k in range(args.seeds)]
+    with ProcessPoolExecutor(args.workers) as pool:
+        results = list(tqdm(pool.map(expert_trial, jobs, chunksize=4), total=len(jobs),
+                            desc="expert", unit="trial"))
+    table = defaultdict(list)
+    invalid = []
+    for scenario, obj, index, success, sim_invalid in results:
+        if sim_invalid:
+            invalid.append(f"{scenario}/{obj}/{index}: {sim_invalid}")
+        else:
+            table[(scenario, obj)].append(success)
+    lines = [
+        f"# Simulation benchmark ({platform.processor() or platform.machine()}, "
+        f"{time.strftime('%Y-%m-%d')})",
+        "",
+        f"Scripted expert, {args.seeds} seeds per scenario x object; trials flagged "
+        "`sim_invalid` are left out of the rates.",
+        "",
+        "| object | " + " | ".join(SCENARIOS) + " |",
+        "|---|" + "---|" * len(SCENARIOS),
+    ]
+    for obj in objects:
+        cells = [f"{sum(table[(s, obj)])}/{len(table[(s, obj)])}" for s in SCENARIOS]
+        lines.append(f"| {obj} | " + " | ".join(cells) + " |")
+    rates = []
+    for s in SCENARIOS:
+        ok = [x for o in objects for x in table[(s, o)]]
+        rates.append(f"**{100 * np.mean(ok):.1f} %** ({sum(ok)}/{len(ok)})")
+    lines.append("| all | " + " | ".join(rates) + " |")
+    lines += ["", f"sim_invalid: {len(invalid)} of {len(jobs)} trials"]
+    lines += [f"- {line}" for line in invalid]
+    timings = _timings()
+    lines += ["", "| speed (one core) | value |", "|---|---|"]
+    lines += [f"| {k} | {v:,.1f} |" for k, v in timings.items()]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()
