@@ -101,7 +101,7 @@ def test_same_seed_same_trial():
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_expert_grasps_and_lifts_on_fixed_seeds(scenario):
-    for object_name in ("013_apple", "004_sugar_box", "061_foam_brick", "065-g_cups"):
+    for object_name in ("013_apple", "004_sugar_box", "061_foam_brick", "024_bowl"):
         sim = GraspSim(scenario, object_name, 0, camera=False)
         expert = ScriptedExpert(sim, np.random.default_rng(1))
         while not sim.done and not sim.status.success:

@@ -86,20 +86,22 @@ def _cmd_demo(args) -> int:
     from .data.merge import merge
     from .data.preview import pick_episodes, plot_preview
     from .data.store import DatasetStore
-    from .data.synthetic import write_synthetic_demos
+    from .sim.collect import collect
 
     out = Path(args.out)
-    raw_dir, store_path = out / "raw", out / "dataset.zarr"
+    raw_dir, sim_store, merged = out / "raw", out / "sim.zarr", out / "dataset.zarr"
     shutil.rmtree(raw_dir, ignore_errors=True)
     t0 = time.perf_counter()
-    demos = write_synthetic_demos(raw_dir, SCENARIOS, SEEN_OBJECTS[:3], 2, seed=args.seed)
-    print(f"[1/3] wrote {len(demos)} synthetic raw recordings to {raw_dir}")
-    report = merge([raw_dir], store_path, overwrite=True)
-    print(f"[2/3] {report.summary()}")
-    store = DatasetStore(store_path)
+    summary = collect(SCENARIOS, SEEN_OBJECTS[:2], 1, sim_store, workers=args.workers,
+                      seed=args.seed, raw_dir=raw_dir, overwrite=True)
+    print(f"[1/3] simulated {summary['trials']} expert demonstrations, kept {summary['kept']}: "
+          f"{sim_store}, raw recordings in {raw_dir}")
+    report = merge([raw_dir], merged, overwrite=True)
+    print(f"[2/3] merged the raw recordings: {report.summary()}")
+    store = DatasetStore(merged)
     figure = plot_preview(store, out / "dataset_preview.png", pick_episodes(store, 3))
     print(f"[3/3] preview figure: {figure}\n")
-    print(format_info(store_info(store_path)))
+    print(format_info(store_info(merged)))
     print(f"\ndone in {time.perf_counter() - t0:.1f} s; outputs in {out}")
     return 0
 
@@ -114,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser("demo", help="run the main pipeline on embedded defaults")
     demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--workers", type=int, default=2, help="simulation processes (default 2)")
     demo.set_defaults(func=_cmd_demo)
 
     dataset = commands.add_parser("dataset", help="inspect, validate and build dataset stores")

@@ -77,5 +77,5 @@ def register(commands: argparse._SubParsersAction) -> None:
     render.add_argument("--scenario", required=True)
     render.add_argument("--object", required=True)
     render.add_argument("--seed", type=int, default=0)
-    render.add_argument("--out", required=True, help="FILE.png (6 moments) or FILE.mp4")
+    render.add_argument("--out", required=True, help="FILE.png (4 moments) or FILE.mp4")
     render.set_defaults(func=_cmd_render)

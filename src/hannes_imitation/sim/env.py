@@ -137,6 +137,7 @@ class GraspSim:
             self.data.ctrl[self._act[joint]] = value
         mujoco.mj_forward(self.model, self.data)
         self._object_z0 = float(self.data.xpos[self._object][2])
+        self._object_peak = self._object_z0
         return self.observe()
 
     @property
@@ -208,13 +209,19 @@ class GraspSim:
         return bodies, deepest
 
     def _check_physics(self) -> None:
+        """Flag the trial when the object penetrates something or moves faster than a fall from
+        its highest point (plus MAX_OBJECT_SPEED) explains: a dropped object is a failure, an
+        object shot out of the hand by the solver is a simulation error."""
         if self.status.sim_invalid:
             return
         _, deepest = self._object_contacts()
+        z = self.data.xpos[self._object][2]
+        self._object_peak = max(self._object_peak, z)
+        fall = np.sqrt(2 * 9.81 * (self._object_peak - z))
         speed = np.linalg.norm(self.data.qvel[self._object_qvel : self._object_qvel + 3])
         if deepest < -MAX_PENETRATION_M:
             self.status.sim_invalid = f"penetration {-deepest * 1000:.1f} mm at {self.time:.2f} s"
-        elif speed > MAX_OBJECT_SPEED:
+        elif speed > MAX_OBJECT_SPEED + fall:
             self.status.sim_invalid = f"object speed {speed:.1f} m/s at {self.time:.2f} s"
 
     def _update_success(self) -> None:

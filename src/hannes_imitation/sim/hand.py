@@ -41,7 +41,7 @@ TENDON_COEF = {
 #: Tendon length (weighted sum of hand joint angles) at 100 hand units.
 TENDON_CLOSED = sum(TENDON_COEF.values()) * JOINT_CLOSED_RAD
 #: The user's servo gains and force limits: compliant enough not to crush, strong enough to lift.
-USER_KP, USER_FORCE = 1500.0, 60.0
+USER_KP, USER_FORCE = 800.0, 60.0
 USER_ROT_KP, USER_TORQUE = 150.0, 15.0
 
 CONTACT = 'condim="4" friction="1 0.02 0.001" solref="0.005 1"'

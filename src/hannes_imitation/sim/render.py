@@ -17,7 +17,7 @@ from .env import GraspSim
 from .expert import ScriptedExpert
 
 VIEW = (320, 240)
-MONTAGE_MOMENTS = 6
+MONTAGE_MOMENTS = 4  # in a 2 x 2 grid
 
 
 def _panel(sim: GraspSim, palm_image: np.ndarray) -> np.ndarray:
@@ -43,7 +43,7 @@ def expert_trial_frames(scenario: str, object_name: str, seed: int) -> list[np.n
 
 
 def render_trial(scenario: str, object_name: str, seed: int, out: str | Path) -> Path:
-    """A PNG montage (6 moments, one per row) or an MP4 at the control rate."""
+    """A PNG montage (4 moments from start to end, 2 x 2) or an MP4 at the control rate."""
     out = Path(out)
     if out.suffix.lower() not in (".png", ".mp4"):
         raise HannesError(f"{out}: the output must end in .png or .mp4")
@@ -51,7 +51,8 @@ def render_trial(scenario: str, object_name: str, seed: int, out: str | Path) ->
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix.lower() == ".png":
         picks = np.linspace(0, len(panels) - 1, MONTAGE_MOMENTS).astype(int)
-        image = np.concatenate([panels[i] for i in picks], axis=0)
+        rows = [np.concatenate([panels[a], panels[b]], axis=1) for a, b in picks.reshape(-1, 2)]
+        image = np.concatenate(rows, axis=0)
         cv2.imwrite(str(out), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     else:
         h, w = panels[0].shape[:2]

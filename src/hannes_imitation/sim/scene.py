@@ -198,6 +198,7 @@ def build_scene(
         weld.objtype = mujoco.mjtObj.mjOBJ_BODY
         # anchor 0, relative pose all zeros = "keep the pose the two bodies start in"
         weld.data = [0.0] * 10 + [1.0, 0.0]
+        weld.solref = [0.02, 1.0]  # a hand, not a vice: the object yields when squeezed
     spec.worldbody.add_camera(
         name="external", pos=[SITE_X - 0.1, -1.0, 1.45], xyaxes=[1, 0, 0, 0, 0.55, 0.83]
     )

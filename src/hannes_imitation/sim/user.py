@@ -39,6 +39,7 @@ class SimulatedUser:
             back = -plan.approach + rng.normal(0, 0.2, 3)
             back /= np.linalg.norm(back)
             start = self.pre + back * rng.uniform(0.2, 0.4)
+            start[2] = max(start[2], self.pre[2])  # come level or from above, never from under
             if 0.30 <= np.linalg.norm(start - object_pos) <= 0.50:
                 break
         self.start = start
