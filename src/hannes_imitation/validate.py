@@ -192,13 +192,17 @@ def plot_per_horizon(rows: list[dict], path: Path) -> None:
 
 
 def plot_examples(results: list[EpisodeErrors], path: Path) -> None:
-    """Recorded references and the first executed prediction (h = 0) over a few episodes."""
+    """Recorded references and the first executed prediction (h = 0): one episode per scenario
+    first, then the next ones, up to EXAMPLE_EPISODES."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    shown = results[:EXAMPLE_EPISODES]
+    scenarios = [r.scenario for r in results]
+    firsts = [scenarios.index(s) for s in SCENARIOS if s in scenarios]
+    order = firsts + [i for i in range(len(results)) if i not in firsts]
+    shown = [results[i] for i in order[:EXAMPLE_EPISODES]]
     fig, axes = plt.subplots(
         len(DOFS), len(shown), figsize=(4 * len(shown), 6), squeeze=False, sharex="col"
     )
