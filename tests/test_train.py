@@ -97,3 +97,9 @@ def test_cli_trains_and_reports_bad_input_with_exit_2(store, tmp_path, capsys):
     for argv, message in cases:
         assert main(argv) == 2, argv
         assert message in capsys.readouterr().err
+
+
+def test_missing_policy_packages_give_a_clear_message(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr("hannes_imitation.train.POLICY_MODULES", ("torch", "no_such_module_xyz"))
+    assert main(["train", "--dataset", "x", "--out", str(tmp_path / "run")]) == 2
+    assert "needs the policy extra (no_such_module_xyz missing)" in capsys.readouterr().err

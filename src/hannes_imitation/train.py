@@ -12,6 +12,7 @@ torch is imported inside the functions so that the rest of the CLI runs without 
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import time
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ RUN_FILE, CONFIG_FILE, SPLIT_FILE, HISTORY_FILE = (
     "history.jsonl",
 )
 LAST, BEST, STATE_FILE = "checkpoints/last", "checkpoints/best", "training_state.pt"
+POLICY_MODULES = ("torch", "torchvision", "diffusers", "safetensors", "tensorboard")
 VAL_SEED_OFFSET = 1_000_003  # validation noise: fixed per run, independent of training RNG
 
 
@@ -38,6 +40,16 @@ class TrainResult:
     epochs_done: int
     history: list[dict[str, Any]] = field(default_factory=list)
     best_val_action_error: float = float("inf")
+
+
+def require_policy_extra(command: str) -> None:
+    """A clear message instead of an ImportError when the policy's packages are missing."""
+    missing = [m for m in POLICY_MODULES if importlib.util.find_spec(m) is None]
+    if missing:
+        raise HannesError(
+            f"hannes {command} needs the policy extra ({', '.join(missing)} missing): "
+            "run scripts/setup.sh, or pip install torch torchvision, then -e '.[policy]'"
+        )
 
 
 def resolve_device(device: str):
@@ -317,6 +329,7 @@ def _save_state(path: Path, policy, optimizer, lr_schedule, ema, result: TrainRe
 
 
 def _cmd_train(args) -> int:
+    require_policy_extra("train")
     if args.resume:
         if args.set or args.preset:
             raise HannesError("--resume continues a run with its own config: drop --preset/--set")

@@ -313,6 +313,9 @@ def format_summary(report: dict) -> str:
 
 
 def _cmd_validate(args) -> int:
+    from .train import require_policy_extra
+
+    require_policy_extra("validate")
     report = validate(
         args.checkpoint, args.dataset, args.out, args.episodes, args.seed, args.device
     )
