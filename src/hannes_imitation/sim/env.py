@@ -41,6 +41,7 @@ LIFT_SUCCESS_M = 0.05  # lifted at least this much above where it started...
 HOLD_SUCCESS_S = 0.5  # ...for at least this long
 MAX_PENETRATION_M = 0.005  # deeper contacts mean the physics went wrong
 MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics went wrong
+RESTING_SPEED = 0.5  # m/s: below this a deep contact with a support is a solver error
 ENCODER_NOISE_UNITS = 0.3
 USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
 
@@ -194,19 +195,22 @@ class GraspSim:
         self._update_success()
         return self.observe()
 
-    def _object_contacts(self) -> tuple[set[int], float]:
-        """Hand bodies touching the object, and the deepest penetration of any object contact."""
-        bodies, deepest = set(), 0.0
+    def _object_contacts(self) -> tuple[set[int], float, float]:
+        """Hand bodies touching the object, and the deepest penetration of the object into the
+        hand and into anything else."""
+        bodies, into_hand, into_other = set(), 0.0, 0.0
         m, d = self.model, self.data
         for c in d.contact[: d.ncon]:
             b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
             if self._object not in (b1, b2):
                 continue
-            deepest = min(deepest, c.dist)
             other = b2 if b1 == self._object else b1
             if other in self._hand_bodies:
                 bodies.add(int(other))
-        return bodies, deepest
+                into_hand = min(into_hand, c.dist)
+            else:
+                into_other = min(into_other, c.dist)
+        return bodies, into_hand, into_other
 
     def _check_physics(self) -> None:
         """Flag the trial when the object penetrates something or moves faster than a fall from
@@ -214,18 +218,20 @@ class GraspSim:
         object shot out of the hand by the solver is a simulation error."""
         if self.status.sim_invalid:
             return
-        _, deepest = self._object_contacts()
+        _, into_hand, into_other = self._object_contacts()
         z = self.data.xpos[self._object][2]
         self._object_peak = max(self._object_peak, z)
         fall = np.sqrt(2 * 9.81 * (self._object_peak - z))
         speed = np.linalg.norm(self.data.qvel[self._object_qvel : self._object_qvel + 3])
+        # an object landing after a drop may sink in briefly: only resting contacts count
+        deepest = min(into_hand, into_other if speed < RESTING_SPEED else 0.0)
         if deepest < -MAX_PENETRATION_M:
             self.status.sim_invalid = f"penetration {-deepest * 1000:.1f} mm at {self.time:.2f} s"
         elif speed > MAX_OBJECT_SPEED + fall:
             self.status.sim_invalid = f"object speed {speed:.1f} m/s at {self.time:.2f} s"
 
     def _update_success(self) -> None:
-        touching, _ = self._object_contacts()
+        touching, _, _ = self._object_contacts()
         lifted = self.data.xpos[self._object][2] - self._object_z0 >= LIFT_SUCCESS_M
         released = self._weld is None or not self.data.eq_active[self._weld]
         if lifted and released and len(touching) >= 2:

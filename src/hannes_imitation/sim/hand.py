@@ -44,7 +44,7 @@ TENDON_CLOSED = sum(TENDON_COEF.values()) * JOINT_CLOSED_RAD
 USER_KP, USER_FORCE = 800.0, 60.0
 USER_ROT_KP, USER_TORQUE = 150.0, 15.0
 
-CONTACT = 'condim="4" friction="1 0.02 0.001" solref="0.005 1"'
+CONTACT = 'condim="4" friction="1 0.02 0.001" solref="0.005 1" solimp="0.95 0.99 0.001"'
 
 
 def _camera_xml() -> str:

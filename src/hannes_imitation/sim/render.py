@@ -17,7 +17,8 @@ from .env import GraspSim
 from .expert import ScriptedExpert
 
 VIEW = (320, 240)
-MONTAGE_MOMENTS = 4  # in a 2 x 2 grid
+MONTAGE_MOMENTS = 4  # in a 2 x 2 grid, spread over the first MONTAGE_SECONDS
+MONTAGE_SECONDS = 6.0  # approach, closing and lift; the rest of 10 s is holding
 
 
 def _panel(sim: GraspSim, palm_image: np.ndarray) -> np.ndarray:
@@ -50,7 +51,8 @@ def render_trial(scenario: str, object_name: str, seed: int, out: str | Path) ->
     panels = expert_trial_frames(scenario, object_name, seed)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix.lower() == ".png":
-        picks = np.linspace(0, len(panels) - 1, MONTAGE_MOMENTS).astype(int)
+        shown = min(len(panels), round(MONTAGE_SECONDS * CONTROL_RATE_HZ))
+        picks = np.linspace(0, shown - 1, MONTAGE_MOMENTS).astype(int)
         rows = [np.concatenate([panels[a], panels[b]], axis=1) for a, b in picks.reshape(-1, 2)]
         image = np.concatenate(rows, axis=0)
         cv2.imwrite(str(out), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))

@@ -199,9 +199,7 @@ def build_scene(
         # anchor 0, relative pose all zeros = "keep the pose the two bodies start in"
         weld.data = [0.0] * 10 + [1.0, 0.0]
         weld.solref = [0.02, 1.0]  # a hand, not a vice: the object yields when squeezed
-    spec.worldbody.add_camera(
-        name="external", pos=[SITE_X - 0.1, -1.0, 1.45], xyaxes=[1, 0, 0, 0, 0.55, 0.83]
-    )
+    _external_camera(spec, np.array([x, y, support + 0.08]))
     model = spec.compile()
     info = SceneInfo(
         scenario,
@@ -215,6 +213,16 @@ def build_scene(
         footprint(obj)[0],
     )
     return model, info
+
+
+def _external_camera(spec: mujoco.MjSpec, target: np.ndarray) -> None:
+    """An observer's view of the grasp site from the front left, with room for the lift."""
+    eye = target + np.array([-0.35, -0.55, 0.3])
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    spec.worldbody.add_camera(name="external", pos=list(eye), xyaxes=[*right, *up])
 
 
 def footprint(obj: ObjectSpec) -> tuple[np.ndarray, float, float]:
