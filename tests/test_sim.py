@@ -182,3 +182,47 @@ def test_bad_scenario_or_object_is_a_clear_error(tmp_path, capsys):
     assert (
         "unknown object(s) 999_rock; use seen, unseen, all or ids from" in capsys.readouterr().err
     )
+
+
+def test_user_objects_from_a_file(tmp_path, capsys):
+    objects = tmp_path / "objects.json"
+    objects.write_text(
+        '[{"name": "my_can", "mass": 0.3, "rgba": [0.2, 0.6, 0.9, 1],'
+        ' "primitives": [{"type": "cylinder", "size": [0.033, 0.06]}]}]'
+    )
+    out = tmp_path / "mine.zarr"
+    assert (
+        main(
+            [
+                "sim",
+                "collect",
+                "--scenarios",
+                "table",
+                "--objects",
+                "my_can",
+                "--objects-file",
+                str(objects),
+                "--episodes-per-object",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    assert DatasetStore(out).labels[0]["object"] == "my_can"
+    capsys.readouterr()
+    assert (
+        main(
+            [
+                "sim",
+                "collect",
+                "--objects-file",
+                str(tmp_path / "nope.json"),
+                "--out",
+                str(tmp_path / "x.zarr"),
+            ]
+        )
+        == 2
+    )
+    assert "cannot read objects file" in capsys.readouterr().err

@@ -11,6 +11,7 @@ store appears at its path only when the collection is complete.
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import zlib
 from collections.abc import Iterator, Sequence
@@ -25,6 +26,7 @@ from ..errors import HannesError
 from ..tasks import STORED_SCENARIO
 from .env import CONTROL_PERIOD_S, GraspSim
 from .expert import ScriptedExpert
+from .objects import ObjectSpec, load_objects_file
 
 TAIL_AFTER_SUCCESS_S = 0.5
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
@@ -64,12 +66,23 @@ class Demo:
         return episode
 
 
+@functools.cache
+def _file_objects(path: str | None) -> dict[str, ObjectSpec]:
+    """User objects of an objects file, loaded once per process."""
+    return load_objects_file(path) if path else {}
+
+
 def run_demo(
-    scenario: str, object_name: str, index: int, base_seed: int = 0, raw: bool = False
+    scenario: str,
+    object_name: str,
+    index: int,
+    base_seed: int = 0,
+    raw: bool = False,
+    objects_file: str | None = None,
 ) -> Demo:
     """One expert demonstration, recorded at the control rate."""
     seed = episode_seed(base_seed, scenario, object_name, index)
-    sim = GraspSim(scenario, object_name, seed, raw_frames=raw)
+    sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=_file_objects(objects_file))
     expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
     images, encoders, actions, raw_frames = [], [], [], []
     observation = sim.observe()
@@ -144,6 +157,7 @@ def collect(
     raw_dir: str | Path | None = None,
     keep_failures: bool = False,
     overwrite: bool = False,
+    objects_file: str | Path | None = None,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
@@ -153,8 +167,9 @@ def collect(
         raise HannesError("--episodes-per-object must be at least 1")
     out = Path(out)
     raw_dir = Path(raw_dir) if raw_dir else None
+    objects_file = str(objects_file) if objects_file else None
     jobs = [
-        (s, o, k, seed, raw_dir is not None)
+        (s, o, k, seed, raw_dir is not None, objects_file)
         for s in scenarios
         for o in objects
         for k in range(episodes_per_object)

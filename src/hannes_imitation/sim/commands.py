@@ -6,13 +6,28 @@ import argparse
 import json
 
 
+def _select(text: str, objects_file: str | None) -> tuple[dict, tuple[str, ...]]:
+    """User objects from --objects-file, and an object selection, which may name them."""
+    from ..tasks import parse_objects
+    from .objects import load_objects_file
+
+    extra = load_objects_file(objects_file) if objects_file else {}
+    wanted = [name.strip() for name in text.split(",") if name.strip()]
+    if extra and all(name in extra for name in wanted):
+        return extra, tuple(wanted)
+    ycb = [name for name in wanted if name not in extra]
+    chosen = parse_objects(",".join(ycb)) if ycb else ()
+    return extra, tuple(name for name in wanted if name in extra) + chosen
+
+
 def _cmd_collect(args) -> int:
-    from ..tasks import parse_objects, parse_scenarios
+    from ..tasks import parse_scenarios
     from .collect import collect
 
+    _, objects = _select(args.objects, args.objects_file)
     summary = collect(
         parse_scenarios(args.scenarios),
-        parse_objects(args.objects),
+        objects,
         args.episodes_per_object,
         args.out,
         workers=args.workers,
@@ -20,6 +35,7 @@ def _cmd_collect(args) -> int:
         raw_dir=args.raw,
         keep_failures=args.keep_failures,
         overwrite=args.overwrite,
+        objects_file=args.objects_file,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -32,12 +48,16 @@ def _cmd_collect(args) -> int:
 
 
 def _cmd_render(args) -> int:
-    from ..tasks import parse_objects, parse_scenarios
+    from ..errors import HannesError
+    from ..tasks import parse_scenarios
     from .render import render_trial
 
     (scenario,) = parse_scenarios(args.scenario)
-    (object_name,) = parse_objects(args.object)
-    print(render_trial(scenario, object_name, args.seed, args.out))
+    extra, selected = _select(args.object, args.objects_file)
+    if len(selected) != 1:
+        raise HannesError(f"--object names one object, got {args.object!r}")
+    (object_name,) = selected
+    print(render_trial(scenario, object_name, args.seed, args.out, extra))
     return 0
 
 
@@ -71,6 +91,12 @@ def register(commands: argparse._SubParsersAction) -> None:
     )
     collect.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     collect.add_argument("--summary-json", action="store_true", help="print a JSON summary")
+    collect.add_argument(
+        "--objects-file",
+        default=None,
+        metavar="JSON",
+        help="your own objects (see README); --objects may name them",
+    )
     collect.set_defaults(func=_cmd_collect)
 
     render = sub.add_parser("render", help="palm and external views of an expert trial")
@@ -78,4 +104,10 @@ def register(commands: argparse._SubParsersAction) -> None:
     render.add_argument("--object", required=True)
     render.add_argument("--seed", type=int, default=0)
     render.add_argument("--out", required=True, help="FILE.png (4 moments) or FILE.mp4")
+    render.add_argument(
+        "--objects-file",
+        default=None,
+        metavar="JSON",
+        help="your own objects; --object may name one of them",
+    )
     render.set_defaults(func=_cmd_render)

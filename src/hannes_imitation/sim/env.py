@@ -9,6 +9,7 @@ integrated into an angle held by a stiff servo (a geared motor does not drift un
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import mujoco
@@ -31,7 +32,7 @@ from ..errors import HannesError
 from ..frames import to_policy_frame
 from .grasp import GraspPlan, plan_grasp
 from .hand import TENDON_CLOSED
-from .objects import get_object
+from .objects import ObjectSpec, get_object
 from .scene import HANDOVER_WELD, OBJECT_BODY, PARTNER_HAND, build_scene
 from .user import SimulatedUser
 
@@ -76,12 +77,17 @@ class GraspSim:
         use_mesh: bool = False,
         camera: bool = True,
         raw_frames: bool = False,
+        objects: Mapping[str, ObjectSpec] | None = None,
     ):
+        """`objects` adds objects by name (e.g. from `load_objects_file`) to the catalogue's."""
         self.scenario, self.object_name, self.seed = scenario, object_name, seed
         self.camera, self.raw_frames = camera, raw_frames
         rng = np.random.default_rng(seed)
         self.model, self.scene = build_scene(
-            scenario, get_object(object_name), rng, use_mesh=use_mesh
+            scenario,
+            (objects or {}).get(object_name) or get_object(object_name),
+            rng,
+            use_mesh=use_mesh,
         )
         self.data = mujoco.MjData(self.model)
         yaw = rng.uniform(-0.15, 0.15)

@@ -6,6 +6,7 @@ policy sees, not a nicer render of it.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import cv2
@@ -15,6 +16,7 @@ from ..device import CONTROL_RATE_HZ
 from ..errors import HannesError
 from .env import GraspSim
 from .expert import ScriptedExpert
+from .objects import ObjectSpec
 
 VIEW = (320, 240)
 MONTAGE_MOMENTS = 4  # in a 2 x 2 grid, spread over the first MONTAGE_SECONDS
@@ -30,9 +32,11 @@ def _panel(sim: GraspSim, palm_image: np.ndarray) -> np.ndarray:
     return panel
 
 
-def expert_trial_frames(scenario: str, object_name: str, seed: int) -> list[np.ndarray]:
+def expert_trial_frames(
+    scenario: str, object_name: str, seed: int, objects: Mapping[str, ObjectSpec] | None = None
+) -> list[np.ndarray]:
     """Panels (RGB) of every control tick of an expert trial."""
-    sim = GraspSim(scenario, object_name, seed)
+    sim = GraspSim(scenario, object_name, seed, objects=objects)
     expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
     observation, panels = sim.observe(), []
     while not sim.done:
@@ -43,12 +47,18 @@ def expert_trial_frames(scenario: str, object_name: str, seed: int) -> list[np.n
     return panels
 
 
-def render_trial(scenario: str, object_name: str, seed: int, out: str | Path) -> Path:
+def render_trial(
+    scenario: str,
+    object_name: str,
+    seed: int,
+    out: str | Path,
+    objects: Mapping[str, ObjectSpec] | None = None,
+) -> Path:
     """A PNG montage (4 moments from start to end, 2 x 2) or an MP4 at the control rate."""
     out = Path(out)
     if out.suffix.lower() not in (".png", ".mp4"):
         raise HannesError(f"{out}: the output must end in .png or .mp4")
-    panels = expert_trial_frames(scenario, object_name, seed)
+    panels = expert_trial_frames(scenario, object_name, seed, objects)
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix.lower() == ".png":
         shown = min(len(panels), round(MONTAGE_SECONDS * CONTROL_RATE_HZ))
