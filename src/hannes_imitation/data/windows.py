@@ -127,7 +127,8 @@ def split_episodes(identities: list[str], val_ratio: float, seed: int) -> Episod
 
 
 class WindowDataset(Dataset):
-    """Streams windows from a store: each item reads only its own steps.
+    """Streams windows from a store: images are read per item, only the steps a window needs;
+    the low-dimensional arrays (a few MB even at the paper's size) are read once and kept.
 
     Items: ``images`` (To, 3, H, W) uint8, ``encoders`` (To, 2) and ``actions`` (horizon, 3)
     float32 in stored units. The store is opened lazily in each worker process."""
@@ -137,25 +138,39 @@ class WindowDataset(Dataset):
         self.windows = np.asarray(windows, dtype=np.int64)
         self.obs_steps, self.horizon = obs_steps, horizon
         self._store: DatasetStore | None = None
+        self._lowdim: dict[str, np.ndarray] = {}
 
     def __getstate__(self):
-        return {**self.__dict__, "_store": None}
+        return {**self.__dict__, "_store": None, "_lowdim": {}}
 
     @property
     def store(self) -> DatasetStore:
         if self._store is None:
             self._store = DatasetStore(self.store_path)
+            n = self._store.n_steps
+            self._lowdim = {key: self._store.read(key, 0, n) for key in LOWDIM_KEYS}
         return self._store
 
     def __len__(self) -> int:
         return len(self.windows)
 
+    def _steps(self, episode: int, start: int, length: int) -> np.ndarray:
+        """Store rows of a window; steps outside the episode repeat its edge step (padding)."""
+        first, stop = self.store.episode_bounds(episode)
+        return first + np.clip(np.arange(start, start + length), 0, stop - first - 1)
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         episode, start = (int(v) for v in self.windows[index])
-        obs = self.store.window(episode, start, self.obs_steps, (IMAGE_KEY, *ENCODER_KEYS))
-        act = self.store.window(episode, start, self.horizon, ACTION_KEYS)
+        obs_rows = self._steps(episode, start, self.obs_steps)
+        lo, hi = int(obs_rows.min()), int(obs_rows.max()) + 1
+        images = self.store.read(IMAGE_KEY, lo, hi)[obs_rows - lo]
+        act_rows = self._steps(episode, start, self.horizon)
         return {
-            "images": torch.from_numpy(obs[IMAGE_KEY]).permute(0, 3, 1, 2).contiguous(),
-            "encoders": torch.from_numpy(np.concatenate([obs[k] for k in ENCODER_KEYS], 1)),
-            "actions": torch.from_numpy(np.concatenate([act[k] for k in ACTION_KEYS], 1)),
+            "images": torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))),
+            "encoders": torch.from_numpy(
+                np.concatenate([self._lowdim[k][obs_rows] for k in ENCODER_KEYS], 1)
+            ),
+            "actions": torch.from_numpy(
+                np.concatenate([self._lowdim[k][act_rows] for k in ACTION_KEYS], 1)
+            ),
         }
