@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from hannes_imitation.frames import to_policy_frame
 from hannes_imitation.sim.collect import episode_seed, run_demo
 from hannes_imitation.sim.env import PHYSICS_STEPS_PER_TICK, GraspSim
 from hannes_imitation.sim.expert import ScriptedExpert
@@ -47,7 +48,7 @@ def _timings() -> dict[str, float]:
     frames = []
     for _ in range(40):
         t0 = time.perf_counter()
-        sim.observe()
+        to_policy_frame(np.ascontiguousarray(sim.render()[::-1, ::-1, ::-1]))
         frames.append(time.perf_counter() - t0)
     sim.close()
     t0 = time.perf_counter()

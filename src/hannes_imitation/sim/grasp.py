@@ -21,6 +21,7 @@ from .scene import SceneInfo
 TALL_OBJECT = 0.11  # objects at least this tall (m) are taken from the side
 PALM_CLEARANCE = 0.004  # palm surface to object at closing time
 SIDE_GRASP_HEIGHT = 0.065  # highest point of a side grasp above the object's base
+HANDLE_HALF_DEPTH = 0.006  # a handle bar's half thickness towards the palm
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -51,7 +52,7 @@ def palm_pose(wrist: np.ndarray, yaw, pitch, ps, fe) -> tuple[np.ndarray, np.nda
 
 @dataclass(frozen=True)
 class GraspPlan:
-    kind: str  # "top" or "side"
+    kind: str  # "top", "side" or "handle"
     palm_target: np.ndarray  # palm centre at closing time, world
     approach: np.ndarray  # unit direction of the final approach (= desired palm normal)
     ps_rad: float  # wrist angles that make the palm face the object
@@ -92,7 +93,11 @@ def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
     # the grasp aims at where the object's volume is, not at its bounding box's centre
     centre = scene.object_pos + rotation @ np.array([*scene.centroid_xy, 0.0])
     tilt = rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch)
-    if 2 * half[2] >= TALL_OBJECT:
+    if scene.handle is not None:  # palm against the bar, fingers round it
+        kind, normal, ps_hint = "handle", tilt @ np.array([0, 1.0, 0]), 0.0
+        bar = scene.object_pos + rotation @ scene.handle
+        surface = bar - normal * HANDLE_HALF_DEPTH
+    elif 2 * half[2] >= TALL_OBJECT:
         kind, normal, ps_hint = "side", tilt @ np.array([0, 1.0, 0]), 0.0
         width = np.abs(rotation[1]) @ half  # the object's half width along the approach (y)
         surface = centre + up * min(half[2], SIDE_GRASP_HEIGHT) - normal * width

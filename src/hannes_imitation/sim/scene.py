@@ -29,6 +29,7 @@ TABLE_HEIGHT = 0.75
 SHELF_HEIGHT = 1.02
 HANDOVER_HEIGHT = (0.95, 1.10)
 SITE_X = 0.55  # the grasp site in front of the user's start
+MAX_GRIP_WIDTH = 0.1  # wider than this across the grip, an object is taken by its handle
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class SceneInfo:
     tilt_roll: float  # the object's tilt about world x and y, rad (handover only)
     tilt_pitch: float
     centroid_xy: np.ndarray  # where its volume is centred seen from above, object frame
+    handle: np.ndarray | None = None  # centre of a handle bar to grasp by (object frame)
 
 
 def _quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -211,6 +213,7 @@ def build_scene(
         roll,
         pitch,
         footprint(obj)[0],
+        handle_bar(obj),
     )
     return model, info
 
@@ -247,9 +250,28 @@ def footprint(obj: ObjectSpec) -> tuple[np.ndarray, float, float]:
     return centroid, float(np.arctan2(major[1], major[0])), float(np.sqrt(values[0] / values[1]))
 
 
+def handle_bar(obj: ObjectSpec) -> np.ndarray | None:
+    """The centre of a handle to grasp the object by, when it is too wide for the hand: a thin
+    upright bar at the edge of its footprint (the pitcher's)."""
+    hx, hy, _ = obj.half_extents()
+    if 2 * min(hx, hy) <= MAX_GRIP_WIDTH:
+        return None
+    for prim in obj.primitives:
+        lo, hi = prim.bounds()
+        thin = max(hi[:2] - lo[:2]) < 0.02 and hi[2] - lo[2] > 0.06
+        if prim.type == "box" and thin:
+            return (lo + hi) / 2
+    return None
+
+
 def _grasp_yaw(obj: ObjectSpec, rng: np.random.Generator) -> float:
-    """A yaw that turns a long object across the hand's grip axis (x); any yaw if round."""
-    _, long_axis, roundness = footprint(obj)
+    """A yaw that turns a long object across the hand's grip axis (x), or a handle towards the
+    user's approach (-y); any yaw if round."""
+    centroid, long_axis, roundness = footprint(obj)
+    handle = handle_bar(obj)
+    if handle is not None:
+        away = handle[:2] - centroid
+        return -np.pi / 2 - np.arctan2(away[1], away[0]) + rng.uniform(-0.15, 0.15)
     if roundness > 0.85:
         return rng.uniform(-np.pi, np.pi)
     return np.pi / 2 - long_axis + rng.uniform(-0.3, 0.3)
