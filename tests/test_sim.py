@@ -226,3 +226,31 @@ def test_user_objects_from_a_file(tmp_path, capsys):
         == 2
     )
     assert "cannot read objects file" in capsys.readouterr().err
+
+
+def test_unknown_renderer_is_one_line_with_the_fix():
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hannes_imitation.cli",
+            "sim",
+            "render",
+            "--scenario",
+            "table",
+            "--object",
+            "013_apple",
+            "--out",
+            "never.png",
+        ],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "MUJOCO_GL": "nonsense"},
+    )
+    assert done.returncode == 2
+    assert done.stderr.startswith("error: MUJOCO_GL='nonsense' is not a renderer")
+    assert "libegl1" in done.stderr and "Traceback" not in done.stderr

@@ -174,8 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except InvalidStoreError as exc:
         print(f"error: {exc.path} is not a valid dataset store:", file=sys.stderr)

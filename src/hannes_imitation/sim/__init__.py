@@ -6,7 +6,14 @@ a GPU) and must be set before mujoco is first imported, hence here.
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from ..errors import HannesError
+
+RENDERERS = ("egl", "osmesa", "glfw")
+if os.environ.setdefault("MUJOCO_GL", "egl").lower() not in RENDERERS:
+    raise HannesError(
+        f"MUJOCO_GL={os.environ['MUJOCO_GL']!r} is not a renderer MuJoCo knows; use egl (apt "
+        "packages libegl1 libegl-mesa0 libgl1-mesa-dri) or osmesa (apt package libosmesa6)"
+    )
 
 
 def _register() -> None:
