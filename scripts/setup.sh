@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
 # Installs everything hannes-imitation and its tests need on a fresh Debian machine:
+#   system        Mesa EGL / OSMesa for headless MuJoCo rendering (apt-get, when missing)
 #   .venv/        the project (editable) with its dev tools and the policy's (torch, diffusers)
 #   .venv-zarr2/  zarr-python 2.x alone, used by the tests to prove the stores the project
 #                 writes open with the authors' zarr version (and vice versa)
@@ -7,6 +8,19 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
+
+# Headless rendering for the MuJoCo simulation: EGL through Mesa's software renderer (and OSMesa
+# as the alternative). Installed when missing and apt-get is usable (as root, as in CI).
+SYSTEM_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+missing=$(for p in $SYSTEM_PACKAGES; do dpkg -s "$p" >/dev/null 2>&1 || echo "$p"; done)
+if [ -n "$missing" ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get update -qq && apt-get install -y -qq $missing >/dev/null
+  else
+    echo "please install these system packages first: $missing" >&2
+    exit 1
+  fi
+fi
 
 if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
