@@ -95,7 +95,7 @@ class GraspSim:
         self.plan: GraspPlan = plan_grasp(self.scene, yaw, pitch)
         self.user = SimulatedUser(self.plan, self.scene.object_pos, rng)
         self._noise = np.random.default_rng(seed + 7919)
-        self._renderer: mujoco.Renderer | None = None  # created on first use (fork-safe)
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}  # by size, made on first use
         self._ids()
         # The wrist starts away from the grasp pose, but not so far that the palm camera loses
         # the object: the policy has to see what it turns towards.
@@ -253,6 +253,19 @@ class GraspSim:
         return self.time >= EPISODE_SECONDS - 1e-9
 
     # -- sensors -----------------------------------------------------------------------------
+    def _renderer_for(self, width: int, height: int) -> mujoco.Renderer:
+        """One renderer per image size, created on first use (never before a fork)."""
+        if (width, height) not in self._renderers:
+            try:
+                self._renderers[width, height] = mujoco.Renderer(self.model, height, width)
+            except Exception as exc:
+                raise HannesError(
+                    f"no working MuJoCo renderer ({exc}); install apt packages libegl1 "
+                    "libegl-mesa0 libgl1-mesa-dri and set MUJOCO_GL=egl (or libosmesa6 and "
+                    "MUJOCO_GL=osmesa)"
+                ) from exc
+        return self._renderers[width, height]
+
     def render(
         self,
         camera: str = "palm_camera",
@@ -260,22 +273,9 @@ class GraspSim:
         height: int = CAMERA.raw_height,
     ) -> np.ndarray:
         """RGB render of a camera (the palm camera upright, as the policy sees it)."""
-        if self._renderer is None or (self._renderer.width, self._renderer.height) != (
-            width,
-            height,
-        ):
-            if self._renderer is not None:
-                self._renderer.close()
-            try:
-                self._renderer = mujoco.Renderer(self.model, height, width)
-            except Exception as exc:
-                raise HannesError(
-                    f"no working MuJoCo renderer ({exc}); install apt packages libegl1 "
-                    "libegl-mesa0 libgl1-mesa-dri and set MUJOCO_GL=egl (or libosmesa6 and "
-                    "MUJOCO_GL=osmesa)"
-                ) from exc
-        self._renderer.update_scene(self.data, camera)
-        return self._renderer.render()
+        renderer = self._renderer_for(width, height)
+        renderer.update_scene(self.data, camera)
+        return renderer.render()
 
     def object_mask(
         self,
@@ -284,13 +284,13 @@ class GraspSim:
         height: int = CAMERA.raw_height,
     ) -> np.ndarray:
         """Ground-truth segmentation: which pixels of an upright render show the object."""
-        self.render(camera, width, height)  # makes sure a renderer of this size exists
-        self._renderer.enable_segmentation_rendering()
+        renderer = self._renderer_for(width, height)
+        renderer.enable_segmentation_rendering()
         try:
-            self._renderer.update_scene(self.data, camera)
-            ids = self._renderer.render()
+            renderer.update_scene(self.data, camera)
+            ids = renderer.render()
         finally:
-            self._renderer.disable_segmentation_rendering()
+            renderer.disable_segmentation_rendering()
         geom = ids[..., 1] == mujoco.mjtObj.mjOBJ_GEOM
         return geom & (self.model.geom_bodyid[np.where(geom, ids[..., 0], 0)] == self._object)
 
@@ -305,6 +305,6 @@ class GraspSim:
         )
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
