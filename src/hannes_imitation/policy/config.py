@@ -223,12 +223,13 @@ def _describe(hint) -> str:
 
 PRESETS: dict[str, PolicyConfig] = {
     "paper": PolicyConfig(),
-    # A 2-core CPU in ~30 min: half-resolution images (4x fewer ResNet FLOPs), batch 64,
-    # warm-up and epochs scaled to a small store, EMA on for a steadier small-batch model.
+    # A 2-core CPU in ~30 min on a 60-demo store: half-resolution images (4x fewer ResNet
+    # FLOPs), batch 64 with a higher lr, warm-up and epochs scaled to a small store, EMA on for a
+    # steadier small-batch model. Architecture, horizons and diffusion are the paper's.
     "cpu-small": PolicyConfig(
         image_shape=(48, 64),
         batch_size=64,
-        epochs=30,
+        epochs=25,
         lr=3e-4,
         warmup_steps=50,
         ema=True,
