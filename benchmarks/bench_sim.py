@@ -28,8 +28,9 @@ from hannes_imitation.tasks import SCENARIOS, parse_objects
 
 def expert_trial(job: tuple[str, str, int]) -> tuple[str, str, int, bool, str | None]:
     scenario, object_name, index = job
-    sim = GraspSim(scenario, object_name, episode_seed(0, scenario, object_name, index),
-                   camera=False)
+    sim = GraspSim(
+        scenario, object_name, episode_seed(0, scenario, object_name, index), camera=False
+    )
     expert = ScriptedExpert(sim, np.random.default_rng(sim.seed + 1))
     while not sim.done and not sim.status.success:
         sim.step(expert.act(sim))
@@ -74,8 +75,14 @@ def main() -> None:
     objects = parse_objects(args.objects)
     jobs = [(s, o, k) for s in SCENARIOS for o in objects for k in range(args.seeds)]
     with ProcessPoolExecutor(args.workers) as pool:
-        results = list(tqdm(pool.map(expert_trial, jobs, chunksize=4), total=len(jobs),
-                            desc="expert", unit="trial"))
+        results = list(
+            tqdm(
+                pool.map(expert_trial, jobs, chunksize=4),
+                total=len(jobs),
+                desc="expert",
+                unit="trial",
+            )
+        )
     table = defaultdict(list)
     invalid = []
     for scenario, obj, index, success, sim_invalid in results:

@@ -92,10 +92,20 @@ def _cmd_demo(args) -> int:
     raw_dir, sim_store, merged = out / "raw", out / "sim.zarr", out / "dataset.zarr"
     shutil.rmtree(raw_dir, ignore_errors=True)
     t0 = time.perf_counter()
-    summary = collect(SCENARIOS, SEEN_OBJECTS[:2], 1, sim_store, workers=args.workers,
-                      seed=args.seed, raw_dir=raw_dir, overwrite=True)
-    print(f"[1/3] simulated {summary['trials']} expert demonstrations, kept {summary['kept']}: "
-          f"{sim_store}, raw recordings in {raw_dir}")
+    summary = collect(
+        SCENARIOS,
+        SEEN_OBJECTS[:2],
+        1,
+        sim_store,
+        workers=args.workers,
+        seed=args.seed,
+        raw_dir=raw_dir,
+        overwrite=True,
+    )
+    print(
+        f"[1/3] simulated {summary['trials']} expert demonstrations, kept {summary['kept']}: "
+        f"{sim_store}, raw recordings in {raw_dir}"
+    )
     report = merge([raw_dir], merged, overwrite=True)
     print(f"[2/3] merged the raw recordings: {report.summary()}")
     store = DatasetStore(merged)
