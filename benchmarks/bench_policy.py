@@ -31,7 +31,7 @@ from hannes_imitation.policy.normalizer import fit_normalizer
 
 
 def build_store(path: Path, episodes: int, steps: int) -> Path:
-    """Episodes with smooth images (compressible like camera frames) and ramping actions."""
+    """Episodes with noisy images (about as incompressible as camera frames) and ramps."""
     rng = np.random.default_rng(0)
     base = rng.integers(0, 256, (8, 12, 3), dtype=np.uint8)
     with StoreWriter.create(path) as writer:
@@ -41,7 +41,8 @@ def build_store(path: Path, episodes: int, steps: int) -> Path:
             frames = np.broadcast_to(
                 frames[:, : CAMERA.policy_width], (steps, *CAMERA.policy_shape)
             )
-            images = (frames + (t[:, None, None, None] * 80 + e)).astype(np.uint8)
+            noise = rng.integers(0, 24, (steps, *CAMERA.policy_shape), dtype=np.uint8)
+            images = (frames + (t[:, None, None, None] * 80 + e) + noise).astype(np.uint8)
             writer.append(
                 {
                     "image_in_hand": images,
