@@ -43,5 +43,6 @@ def test_teleop_key_map_is_the_authors():
         "z": ("wrist_PS", KeyAction.HOLD_VELOCITY, 30),
         "x": ("wrist_PS", KeyAction.HOLD_VELOCITY, -30),
     }
+    assert device.TRIAL_START_KEY == "enter"
     for binding in TELEOP_KEYS.values():
         assert binding.dof.low <= binding.value <= binding.dof.high or binding.action == "step"

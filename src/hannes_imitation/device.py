@@ -90,7 +90,6 @@ WRIST_PS = DoF(
 DOFS: tuple[DoF, ...] = (HAND, WRIST_FE, WRIST_PS)
 #: The DoFs whose encoders are observed by the policy, in observation order.
 ENCODED_DOFS: tuple[DoF, ...] = tuple(d for d in DOFS if d.has_encoder)
-DOF_BY_NAME: dict[str, DoF] = {d.name: d for d in DOFS}
 
 # Joint models: how device units map to joint motion. The F/E map is the authors' group's
 # (byogg); the others are assumptions of this project, used by the simulation.

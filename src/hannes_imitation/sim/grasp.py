@@ -44,12 +44,6 @@ def hand_rotation(yaw: float, pitch: float, ps: float, fe: float) -> np.ndarray:
     return rot_z(yaw) @ rot_y(pitch) @ rot_x(-ps) @ rot_z(-fe)
 
 
-def palm_pose(wrist: np.ndarray, yaw, pitch, ps, fe) -> tuple[np.ndarray, np.ndarray]:
-    """(palm centre, palm normal) in the world."""
-    rotation = hand_rotation(yaw, pitch, ps, fe)
-    return wrist + rotation @ np.array([PALM_OFFSET, 0, 0]), rotation @ np.array([0, 1.0, 0])
-
-
 @dataclass(frozen=True)
 class GraspPlan:
     kind: str  # "top", "side" or "handle"
