@@ -45,4 +45,8 @@ def test_teleop_key_map_is_the_authors():
     }
     assert device.TRIAL_START_KEY == "enter"
     for binding in TELEOP_KEYS.values():
-        assert binding.dof.low <= binding.value <= binding.dof.high or binding.action == "step"
+        if binding.action is KeyAction.HOLD_VELOCITY:  # a held key commands a valid velocity
+            assert binding.dof.control is ControlType.VELOCITY
+            assert binding.dof.low <= binding.value <= binding.dof.high
+        else:  # a pressed key steps a position set-point
+            assert binding.dof.control is ControlType.POSITION
