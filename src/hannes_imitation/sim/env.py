@@ -18,11 +18,11 @@ import numpy as np
 from ..device import (
     CAMERA,
     CONTROL_PERIOD_S,
+    DOFS,
     HAND,
     HAND_UNITS_PER_S,
     WRIST_FE,
     WRIST_FE_UNITS_PER_S,
-    WRIST_PS,
     WRIST_PS_DEG_PER_S_PER_UNIT,
     WRIST_PS_RANGE_DEG,
     wrist_fe_deg,
@@ -166,8 +166,7 @@ class GraspSim:
     def step(self, command: np.ndarray) -> Observation:
         """Apply one command (clamped to the device bounds) and advance one control period."""
         hand, fe, ps_velocity = (
-            float(np.clip(c, d.low, d.high))
-            for c, d in zip(command, (HAND, WRIST_FE, WRIST_PS), strict=True)
+            float(np.clip(c, d.low, d.high)) for c, d in zip(command, DOFS, strict=True)
         )
         dt = CONTROL_PERIOD_S
         self.hand_setpoint += np.clip(
