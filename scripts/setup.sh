@@ -11,7 +11,8 @@ PYTHON=${PYTHON:-python3}
 
 # Headless rendering for the MuJoCo simulation: EGL through Mesa's software renderer (and OSMesa
 # as the alternative). Installed when missing and apt-get is usable (as root, as in CI).
-SYSTEM_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
+# Headless Chromium renders the HTML dataset report in its test.
+SYSTEM_PACKAGES="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6 chromium chromium-driver"
 missing=$(for p in $SYSTEM_PACKAGES; do dpkg -s "$p" >/dev/null 2>&1 || echo "$p"; done)
 if [ -n "$missing" ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
@@ -28,7 +29,7 @@ fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 # torch first, pinned: the build on this machine's disk (a later range would pull a multi-GB one).
 .venv/bin/python -m pip install --quiet torch==2.14.1 torchvision==0.29.1
-.venv/bin/python -m pip install --quiet -e ".[dev,policy]"
+.venv/bin/python -m pip install --quiet -e ".[dev,policy,interop]"
 
 if [ ! -x .venv-zarr2/bin/python ]; then
   "$PYTHON" -m venv .venv-zarr2
