@@ -9,6 +9,7 @@ controller runs on (wall time on the device, simulation time in the simulation).
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -126,8 +127,7 @@ class Prosthesis:
 
     def __exit__(self, *exc) -> None:
         try:
-            self.stop()
-        except LinkLost:
-            pass  # nothing more can be sent; disconnect still runs
+            with contextlib.suppress(LinkLost):  # nothing more can be sent
+                self.stop()
         finally:
             self.disconnect()
