@@ -17,6 +17,7 @@ from ..device import CAMERA
 from ..errors import HannesError
 
 VISION_NORMS = ("group", "batch")
+IMAGE_NORMS = ("imagenet", "authors")  # "authors": [-1, 1] then ImageNet (their checkpoints)
 SAMPLERS = ("ddpm", "ddim")
 PRECISIONS = ("no", "bf16")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
@@ -33,6 +34,7 @@ class PolicyConfig:
     # size are resized. `crop_shape` enables random crops in training (centre crop at inference).
     image_shape: tuple[int, int] = (CAMERA.policy_height, CAMERA.policy_width)
     vision_norm: str = "group"
+    image_norm: str = "imagenet"
     crop_shape: tuple[int, int] | None = None
     # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
     down_dims: tuple[int, ...] = (32, 64)
@@ -106,6 +108,7 @@ class PolicyConfig:
             p.append("the ddpm sampler runs every train step: use sampler=ddim for fewer steps")
         for name, allowed in (
             ("vision_norm", VISION_NORMS),
+            ("image_norm", IMAGE_NORMS),
             ("sampler", SAMPLERS),
             ("mixed_precision", PRECISIONS),
             ("beta_schedule", BETA_SCHEDULES),

@@ -50,7 +50,9 @@ class DiffusionPolicy(nn.Module):
         super().__init__()
         self.config = config
         self.normalizer = normalizer
-        self.vision = ImageEncoder(config.image_shape, config.vision_norm, config.crop_shape)
+        self.vision = ImageEncoder(
+            config.image_shape, config.vision_norm, config.crop_shape, config.image_norm
+        )
         self.obs_feature_dim = FEATURE_DIM + len(ENCODED_DOFS)
         self.unet = ConditionalUnet1D(
             input_dim=len(DOFS),

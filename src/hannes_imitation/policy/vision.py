@@ -3,7 +3,9 @@
 BatchNorm is replaced by GroupNorm by default, as the paper and Diffusion Policy intend (small,
 correlated batches make batch statistics poor; the authors' code kept BatchNorm by accident, and
 ``norm="batch"`` keeps it to match their checkpoints). Images are normalized once, from uint8 or
-[0, 1] floats with ImageNet's mean and std (the authors normalized to [-1, 1] and then again).
+[0, 1] floats with ImageNet's mean and std; ``image_norm="authors"`` reproduces the authors'
+double normalization (to [-1, 1], then ImageNet's mean and std), which checkpoints imported from
+their code need.
 """
 
 from __future__ import annotations
@@ -39,9 +41,11 @@ class ImageEncoder(nn.Module):
         image_shape: tuple[int, int],
         norm: str = "group",
         crop_shape: tuple[int, int] | None = None,
+        image_norm: str = "imagenet",
     ):
         super().__init__()
         self.image_shape = tuple(image_shape)
+        self.image_norm = image_norm
         self.crop_shape = tuple(crop_shape) if crop_shape else None
         backbone = torchvision.models.resnet18(weights=None)
         backbone.fc = nn.Identity()
@@ -57,6 +61,8 @@ class ImageEncoder(nn.Module):
             x = F.interpolate(x, size=self.image_shape, mode="area")
         if self.crop_shape:
             x = self._random_crop(x) if self.training else self._centre_crop(x)
+        if self.image_norm == "authors":
+            x = x * 2.0 - 1.0
         return (x - self.mean) / self.std
 
     def _centre_crop(self, x: torch.Tensor) -> torch.Tensor:
