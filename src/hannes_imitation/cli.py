@@ -174,6 +174,13 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--seed", type=int, default=0)
     synth.set_defaults(func=_cmd_synth)
 
+    from .data import lerobot, report
+    from .policy import authors_checkpoint
+
+    lerobot.register(sub)
+    report.register(sub)
+    authors_checkpoint.register(commands)
+
     from . import train, validate
     from .sim import commands as sim_commands
 
