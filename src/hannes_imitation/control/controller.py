@@ -140,11 +140,12 @@ class ControllerOptions:
 
 
 class Controller:
-    """Runs trials of one policy on one prosthesis with one camera and clock."""
+    """Runs trials of one policy (None: teleoperation only) on one prosthesis with one camera
+    and clock."""
 
     def __init__(
         self,
-        policy: Policy,
+        policy: Policy | None,
         prosthesis: Prosthesis,
         camera: Camera,
         clock: Clock,
@@ -180,8 +181,9 @@ class Controller:
                 first.encoders,
                 integer_commands=self.prosthesis.integer_commands,
             )
-            self.policy.reset()
-            inference = self._inference()
+            if self.policy is not None:
+                self.policy.reset()
+                inference = self._inference()
             result.end = self._loop(safety, inference, result)
             result.interventions = dict(safety.interventions.counts)
         except LinkLost as exc:
@@ -205,8 +207,26 @@ class Controller:
         delays.append(ready.delay_s)
         return Plan(ready.chunk, ready.observation_time, ready.ready_time)
 
+    def _replan(self, now, history, inference, plan, faults, result, delays) -> Plan | None:
+        """Adopt a finished chunk; ask for the next one when the current one has run Ta actions
+        (less the ticks the next inference is expected to take)."""
+        plan = self._adopt(inference.poll(now), plan, result, delays)
+        due = plan is None or plan.executed >= self.policy.action_steps - lead_ticks(
+            max(delays[-5:])
+        )
+        if inference.started is None and due and not faults:
+            observation = history.observation(self.user.trigger(now))
+            if observation is not None:
+                inference.submit(observation, now)
+                # inline inference with no latency charged is ready at once
+                plan = self._adopt(inference.poll(now), plan, result, delays)
+        return plan
+
     def _loop(self, safety: SafetyFilter, inference, result: TrialResult) -> str:
-        history = ObservationHistory(self.policy.obs_steps)
+        """The ticks of one trial; without a policy (teleoperation) the hand holds unless the
+        user drives it."""
+        history = ObservationHistory(self.policy.obs_steps if self.policy else 1)
+        wrist_only = self.policy is not None and not self.policy.controls_hand
         plan: Plan | None = None
         delays = [self.options.expected_latency_s]  # how long chunks took to arrive
         start = self.clock.now()
@@ -232,20 +252,15 @@ class Controller:
                     self.options.limits,
                     frame_time=history.frame_time,
                     state_time=history.state_time,
-                    inference_started=inference.started,
+                    inference_started=inference.started if inference else None,
                 )
-                plan = self._adopt(inference.poll(now), plan, result, delays)
-                lead = lead_ticks(max(delays[-5:]))
-                due = plan is None or plan.executed >= self.policy.action_steps - lead
-                if inference.started is None and due and not faults:
-                    observation = history.observation(self.user.trigger(now))
-                    if observation is not None:
-                        inference.submit(observation, now)
-                        # inline inference with no latency charged is ready at once
-                        plan = self._adopt(inference.poll(now), plan, result, delays)
-                proposed = plan.action_at(now) if plan is not None else None
+                if inference is None:
+                    proposed = safety.hold()
+                else:
+                    plan = self._replan(now, history, inference, plan, faults, result, delays)
+                    proposed = plan.action_at(now) if plan is not None else None
                 overrides = self.user.overrides(now, safety.last)
-                if not self.policy.controls_hand and HAND_INDEX not in overrides:
+                if wrist_only and HAND_INDEX not in overrides:
                     overrides[HAND_INDEX] = float(safety.last[HAND_INDEX])
                 command = safety.apply(now, proposed, faults, overrides)
                 self.prosthesis.send(command)

@@ -37,7 +37,7 @@ class KeySource(Protocol):
 
 
 class ScriptedKeys:
-    """Key events from a list (time, key, pressed), released when the clock passes them."""
+    """Key events from a list (time, key, pressed), handed out when the clock passes them."""
 
     def __init__(self, events: Iterable[KeyEvent | tuple]):
         self._events = sorted(
@@ -52,6 +52,10 @@ class ScriptedKeys:
             due.append(self._events[self._next])
             self._next += 1
         return due
+
+    def new_trial(self) -> None:
+        """Replay the script from its start (times are from the start of each trial)."""
+        self._next = 0
 
     @property
     def exhausted(self) -> bool:

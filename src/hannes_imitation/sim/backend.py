@@ -9,6 +9,8 @@ the hand once the forearm has arrived.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from ..control.controller import HAND_INDEX, UserInput
@@ -25,10 +27,14 @@ class SimWorld:
     """One `GraspSim` trial and the command latched into it between ticks."""
 
     def __init__(self, sim: GraspSim):
+        self.connected = False
+        self.load(sim)
+
+    def load(self, sim: GraspSim) -> None:
+        """Start a new trial (a new scene) behind the same prosthesis, camera and clock."""
         self.sim = sim
         self.observation = sim.observe()
         self.command = np.array([sim.hand_setpoint, sim.fe_setpoint, 0.0])
-        self.connected = False
 
     def advance(self) -> None:
         self.observation = self.sim.step(self.command)
@@ -82,9 +88,13 @@ class SimulatedUserInput(UserInput):
     """The simulated user's trigger, and the hand closing for wrist-only policies."""
 
     def __init__(self, world: SimWorld, closes_hand: bool):
-        self.sim = world.sim
+        self.world = world
         self.closes_hand = closes_hand
         self.closing = False
+
+    @property
+    def sim(self) -> GraspSim:
+        return self.world.sim
 
     def _distance(self) -> float:
         return float(np.linalg.norm(self.sim.palm_centre - self.sim.plan.palm_target))
@@ -118,3 +128,87 @@ class ExpertPolicy:
 
     def predict(self, observation: PolicyObservation) -> ActionChunk:
         return ActionChunk(self.expert.act(self.sim)[None], observation.time)
+
+
+def sim_device(
+    scenario: str,
+    objects: list[str],
+    seed: int,
+    keys: str,
+    *,
+    raw_frames: bool = False,
+    closes_hand: bool = False,
+    end_after_success_s: float | None = None,
+):
+    """A session `Device` in the simulation: trial k is a new scene of objects[k % n]; keys are
+    "expert" (the scripted expert at the keyboard), "enter" (Enter once per trial) or a JSON
+    file of [time, key, pressed] events replayed in every trial (times from the trial start)."""
+    import json
+
+    from ..control.session import Device, EnterEachTrial, ExpertKeys
+    from ..control.teleop import ScriptedKeys
+    from ..errors import HannesError
+    from ..tasks import STORED_SCENARIO
+    from .collect import episode_seed
+
+    def build(k: int) -> GraspSim:
+        name = objects[k % len(objects)]
+        return GraspSim(
+            scenario, name, episode_seed(seed, scenario, name, k), raw_frames=raw_frames
+        )
+
+    world = SimWorld(build(0))
+    if keys == "expert":
+        source = ExpertKeys(world)
+    elif keys == "enter":
+        source = EnterEachTrial()
+    else:
+        try:
+            events = [tuple(e) for e in json.loads(Path(keys).read_text())]
+            source = ScriptedKeys(events)
+        except (OSError, ValueError, TypeError) as exc:
+            raise HannesError(
+                f"--keys {keys}: not a JSON list of [time, key, pressed] events ({exc})"
+            ) from exc
+
+    def next_trial(k: int) -> dict:
+        if k:
+            world.sim.close()
+            world.load(build(k))
+        source.new_trial()
+        sim = world.sim
+        return {
+            "scenario": STORED_SCENARIO[scenario],
+            "object": sim.object_name,
+            "seed": sim.seed,
+            "index": k,
+            "source": "sim",
+        }
+
+    success_at: list[float] = []
+
+    def should_end() -> str | None:
+        sim = world.sim
+        if sim.status.sim_invalid:
+            return "sim_invalid"
+        if end_after_success_s is None:
+            return None
+        if not sim.status.success:
+            success_at.clear()
+        elif not success_at:
+            success_at.append(sim.time)
+        elif sim.time - success_at[0] >= end_after_success_s:
+            return "success"
+        return None
+
+    return Device(
+        prosthesis=SimProsthesis(world),
+        camera=SimCamera(world),
+        clock=SimClock(world),
+        keys=source,
+        next_trial=next_trial,
+        user=lambda: SimulatedUserInput(world, closes_hand=closes_hand),
+        should_end=should_end,
+        close=lambda: world.sim.close(),
+        simulated=True,
+    )

@@ -14,7 +14,7 @@ from __future__ import annotations
 import functools
 import multiprocessing
 import zlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -135,15 +135,20 @@ def write_raw_demo(demo: Demo, path: Path) -> None:
             writer.add_frames(t, frame)
 
 
-def demos(jobs: Sequence[tuple], workers: int) -> Iterator[Demo]:
-    """Run jobs, in parallel when `workers` > 1, yielding demos in job order."""
+def ordered_map(function: Callable, jobs: Sequence, workers: int) -> Iterator:
+    """`function` over jobs, in worker processes when `workers` > 1, results in job order."""
     if workers <= 1:
-        yield from map(_run_job, jobs)
+        yield from map(function, jobs)
         return
     # forkserver: the renderer's EGL context does not survive a fork
     context = multiprocessing.get_context("forkserver")
     with context.Pool(workers) as pool:
-        yield from pool.imap(_run_job, jobs)
+        yield from pool.imap(function, jobs)
+
+
+def demos(jobs: Sequence[tuple], workers: int) -> Iterator[Demo]:
+    """Run jobs, in parallel when `workers` > 1, yielding demos in job order."""
+    yield from ordered_map(_run_job, jobs, workers)
 
 
 def collect(

@@ -23,7 +23,8 @@ MONTAGE_MOMENTS = 4  # in a 2 x 2 grid, spread over the first MONTAGE_SECONDS
 MONTAGE_SECONDS = 6.0  # approach, closing and lift; the rest of 10 s is holding
 
 
-def _panel(sim: GraspSim, palm_image: np.ndarray) -> np.ndarray:
+def trial_panel(sim: GraspSim, palm_image: np.ndarray) -> np.ndarray:
+    """The policy's palm image enlarged beside the external view, with a caption."""
     palm = cv2.resize(palm_image, VIEW, interpolation=cv2.INTER_NEAREST)
     external = sim.render("external", *VIEW)
     panel = np.concatenate([palm, external], axis=1)
@@ -40,9 +41,9 @@ def expert_trial_frames(
     expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
     observation, panels = sim.observe(), []
     while not sim.done:
-        panels.append(_panel(sim, observation.image))
+        panels.append(trial_panel(sim, observation.image))
         observation = sim.step(expert.act(sim))
-    panels.append(_panel(sim, observation.image))
+    panels.append(trial_panel(sim, observation.image))
     sim.close()
     return panels
 
@@ -59,6 +60,12 @@ def render_trial(
     if out.suffix.lower() not in (".png", ".mp4"):
         raise HannesError(f"{out}: the output must end in .png or .mp4")
     panels = expert_trial_frames(scenario, object_name, seed, objects)
+    write_panels(panels, out)
+    return out
+
+
+def write_panels(panels: list[np.ndarray], out: Path) -> Path:
+    """A PNG montage (4 moments of the first seconds, 2 x 2) or an MP4 at the control rate."""
     out.parent.mkdir(parents=True, exist_ok=True)
     if out.suffix.lower() == ".png":
         shown = min(len(panels), round(MONTAGE_SECONDS * CONTROL_RATE_HZ))

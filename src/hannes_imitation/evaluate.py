@@ -1,0 +1,390 @@
+"""`hannes eval`: closed-loop success of a policy in the simulation, as in the paper's Tables II-IV.
+
+Each trial is one simulated grasp (a scene drawn from the trial's seed) run by the same
+controller and safety filter that drive the real hand, for at most 10 s; success is the
+simulation's (the object lifted 5 cm and held for 0.5 s). Trials whose physics went wrong
+(`sim_invalid`) are reported and left out of the rates. Results: per object x scenario successes
+with per-scenario and overall rates and 95 % Wilson intervals (markdown, CSV, JSON), a heat map,
+a few videos, and the controller's timing (inference latency, control rate, interventions).
+Evaluation seeds differ from the demonstrations' (collection uses base seed 0, eval 1000 by
+default), so a policy is scored on scenes it was not trained on.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from .errors import HannesError
+
+DEFAULT_SEED = 1000
+TAIL_AFTER_SUCCESS_S = 0.5
+Z95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (sensible at 0/n and n/n, unlike Wald)."""
+    if trials == 0:
+        return (0.0, 1.0)
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z / (1 + z * z / trials) * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials**2))
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class TrialJob:
+    policy: str  # a checkpoint path, "expert", "replay", or "visual-servo:SEGMENTER"
+    scenario: str
+    object_name: str
+    index: int
+    seed: int  # base seed of the evaluation
+    latency: float | str | None = None
+    trial_store: str | None = None
+    video: str | None = None
+    threads: int = 1
+
+
+@dataclass
+class TrialOutcome:
+    scenario: str
+    object_name: str
+    index: int
+    seed: int
+    success: bool
+    sim_invalid: str | None
+    success_time_s: float | None
+    end: str
+    timing: dict
+    extra: dict
+
+
+@functools.cache
+def _checkpoint_policy(path: str):
+    from .policy.checkpoint import load_policy
+
+    return load_policy(path)
+
+
+def make_policy(job: TrialJob, sim, trial_seed: int):
+    """The policy a job names, for one trial of `sim`."""
+    from .sim.backend import ExpertPolicy
+
+    if job.policy == "expert":
+        return ExpertPolicy(sim, trial_seed)
+    if job.policy == "replay":
+        from .control.policies import ReplayPolicy
+        from .sim.collect import run_demo
+
+        demo = run_demo(job.scenario, job.object_name, job.index, base_seed=job.seed)
+        return ReplayPolicy(demo.actions)
+    if job.policy.startswith("visual-servo"):
+        from .baselines.visual_servo import load_visual_servo
+
+        _, _, segmenter = job.policy.partition(":")
+        return load_visual_servo(segmenter or None)
+    from .control.policies import DiffusionPolicyRunner
+
+    return DiffusionPolicyRunner(_checkpoint_policy(job.policy), seed=trial_seed)
+
+
+def check_policy_spec(policy: str) -> None:
+    """Fail early, in the main process, on a policy that cannot load."""
+    if policy in ("expert", "replay") or policy.startswith("visual-servo"):
+        return
+    from .policy.checkpoint import read_metadata
+
+    read_metadata(policy)
+
+
+def run_trial(job: TrialJob) -> TrialOutcome:
+    """One closed-loop trial in the simulation."""
+    import torch
+
+    from .control.controller import Controller, ControllerOptions
+    from .control.trial_store import TrialStore
+    from .sim.backend import SimCamera, SimClock, SimProsthesis, SimulatedUserInput, SimWorld
+    from .sim.collect import episode_seed
+    from .sim.env import EPISODE_SECONDS, GraspSim
+    from .sim.render import trial_panel, write_panels
+
+    torch.set_num_threads(job.threads)
+    trial_seed = episode_seed(job.seed, job.scenario, job.object_name, job.index)
+    sim = GraspSim(job.scenario, job.object_name, trial_seed)
+    world = SimWorld(sim)
+    policy = make_policy(job, sim, trial_seed)
+    label = {
+        "scenario": job.scenario,
+        "object": job.object_name,
+        "index": job.index,
+        "seed": trial_seed,
+        "policy": job.policy,
+    }
+    writer = None
+    if job.trial_store:
+        name = f"{job.scenario}_{job.object_name}_{job.index:03d}"
+        writer = TrialStore(job.trial_store).begin(label, name=name)
+    panels: list[np.ndarray] = []
+    success_at: list[float] = []
+
+    def on_tick(tick) -> None:
+        if writer is not None:
+            writer.add_tick(tick)
+        if job.video:
+            panels.append(trial_panel(sim, tick.frame.image))
+        if sim.status.success and not success_at:
+            success_at.append(sim.time)
+
+    def should_end() -> str | None:
+        if sim.status.sim_invalid:
+            return "sim_invalid"
+        if success_at and sim.time - success_at[0] >= TAIL_AFTER_SUCCESS_S:
+            return "success"
+        return None
+
+    prosthesis = SimProsthesis(world)
+    controller = Controller(
+        policy,
+        prosthesis,
+        SimCamera(world),
+        SimClock(world),
+        ControllerOptions(episode_s=EPISODE_SECONDS, latency=job.latency),
+        user=SimulatedUserInput(world, closes_hand=not policy.controls_hand),
+        on_tick=on_tick,
+        on_chunk=writer.add_chunk if writer is not None else None,
+        should_end=should_end,
+    )
+    try:
+        with prosthesis:
+            result = controller.run_trial()
+    finally:
+        sim.close()
+    summary = result.summary()
+    extra = policy.trial_report(sim) if hasattr(policy, "trial_report") else {}
+    if writer is not None:
+        writer.close({**summary, "success": sim.status.success, **extra})
+    if job.video and panels:
+        write_panels(panels, Path(job.video))
+    return TrialOutcome(
+        job.scenario,
+        job.object_name,
+        job.index,
+        trial_seed,
+        bool(sim.status.success),
+        sim.status.sim_invalid,
+        success_at[0] if success_at else None,
+        result.end,
+        summary,
+        extra,
+    )
+
+
+def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
+    """Successes and valid trials per (object, scenario), per scenario and overall."""
+    valid = [o for o in outcomes if not o.sim_invalid]
+
+    def count(members):
+        k, n = sum(o.success for o in members), len(members)
+        lo, hi = wilson_interval(k, n)
+        return {"successes": k, "trials": n, "rate": k / n if n else None, "ci95": [lo, hi]}
+
+    return {
+        "cells": {
+            f"{o}/{s}": count([t for t in valid if t.object_name == o and t.scenario == s])
+            for o in objects
+            for s in scenarios
+        },
+        "scenarios": {s: count([t for t in valid if t.scenario == s]) for s in scenarios},
+        "overall": count(valid),
+        "sim_invalid": len(outcomes) - len(valid),
+    }
+
+
+def _pct(entry: dict) -> str:
+    if not entry["trials"]:
+        return "–"
+    lo, hi = entry["ci95"]
+    return f"{100 * entry['rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def _timing(outcomes: Sequence[TrialOutcome]) -> dict:
+    timings = [o.timing for o in outcomes]
+    interventions: dict[str, int] = {}
+    for t in timings:
+        for reason, n in t["interventions"].items():
+            interventions[reason] = interventions.get(reason, 0) + n
+    return {
+        "inference_ms_median": float(np.median([t["inference_ms_median"] for t in timings])),
+        "inference_ms_p99": float(np.max([t["inference_ms_p99"] for t in timings])),
+        "control_rate_hz": float(np.mean([t["control_rate_hz"] for t in timings])),
+        "interventions": interventions,
+        "ends": {e: sum(o.end == e for o in outcomes) for e in sorted({o.end for o in outcomes})},
+    }
+
+
+def write_markdown(report: dict, path: Path) -> None:
+    scenarios, objects = report["scenarios"], report["objects"]
+    table = report["table"]
+    lines = [
+        f"# Closed-loop evaluation: `{report['policy']}`",
+        "",
+        f"{report['trials_per_cell']} trials per object and scenario, seed {report['seed']}, "
+        f"inference latency charged to the simulation: {report['latency']}. Cells: successes / "
+        "valid trials; rates with 95 % Wilson intervals.",
+        "",
+        "| Object | " + " | ".join(scenarios) + " |",
+        "|---|" + "---|" * len(scenarios),
+    ]
+    for o in objects:
+        cells = [table["cells"][f"{o}/{s}"] for s in scenarios]
+        lines.append(
+            f"| {o} | " + " | ".join(f"{c['successes']}/{c['trials']}" for c in cells) + " |"
+        )
+    lines.append(
+        "| **rate** | " + " | ".join(_pct(table["scenarios"][s]) for s in scenarios) + " |"
+    )
+    timing = report["timing"]
+    lines += [
+        "",
+        f"Overall: {_pct(table['overall'])} ({table['overall']['successes']}/"
+        f"{table['overall']['trials']}); sim_invalid trials left out: {table['sim_invalid']}.",
+        "",
+        f"Controller: inference {timing['inference_ms_median']:.1f} ms median "
+        f"(worst trial p99 {timing['inference_ms_p99']:.1f} ms), control rate "
+        f"{timing['control_rate_hz']:.1f} Hz, trial ends {timing['ends']}, filter interventions "
+        f"{timing['interventions'] or 'none'}.",
+        "",
+    ]
+    path.write_text("\n".join(lines))
+
+
+def write_csv(report: dict, path: Path) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(
+            ["object", "scenario", "successes", "trials", "rate", "ci95_low", "ci95_high"]
+        )
+        for key, c in report["table"]["cells"].items():
+            obj, scenario = key.split("/")
+            writer.writerow([obj, scenario, c["successes"], c["trials"], c["rate"], *c["ci95"]])
+
+
+def plot_heatmap(report: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenarios, objects = report["scenarios"], report["objects"]
+    cells = report["table"]["cells"]
+    rates = np.array(
+        [
+            [
+                cells[f"{o}/{s}"]["rate"] if cells[f"{o}/{s}"]["trials"] else np.nan
+                for s in scenarios
+            ]
+            for o in objects
+        ]
+    )
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(scenarios), 0.8 + 0.38 * len(objects)))
+    image = ax.imshow(rates, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
+    for i, o in enumerate(objects):
+        for j, s in enumerate(scenarios):
+            c = cells[f"{o}/{s}"]
+            ax.text(j, i, f"{c['successes']}/{c['trials']}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(len(scenarios)), scenarios)
+    ax.set_yticks(range(len(objects)), objects, fontsize=8)
+    ax.set_title(f"success: {report['policy']}", fontsize=9)
+    fig.colorbar(image, ax=ax, fraction=0.05, label="success rate")
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+
+
+def evaluate(
+    policy: str,
+    scenarios: Sequence[str],
+    objects: Sequence[str],
+    trials: int,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    seed: int = DEFAULT_SEED,
+    latency: float | str | None = None,
+    videos: int = 2,
+    record: bool = True,
+    progress: bool = True,
+) -> dict:
+    """Run the design (scenarios x objects x trials); write and return the report."""
+    if trials < 1:
+        raise HannesError("--trials must be at least 1")
+    if workers < 1:
+        raise HannesError("--workers must be at least 1")
+    check_policy_spec(policy)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = out / "trials.zarr"
+    if record and store.exists():
+        raise HannesError(f"{store} exists: evaluate into a new --out folder")
+    if record:
+        from .control.trial_store import TrialStore
+
+        TrialStore(store)  # created once here; workers add their trials
+    jobs = [
+        TrialJob(
+            policy,
+            s,
+            o,
+            k,
+            seed,
+            latency,
+            str(store) if record else None,
+            None,
+            threads=1 if workers > 1 else 2,
+        )
+        for s in scenarios
+        for o in objects
+        for k in range(trials)
+    ]
+    for n, i in enumerate(np.linspace(0, len(jobs) - 1, min(videos, len(jobs))).astype(int)):
+        j = jobs[i]
+        jobs[i] = TrialJob(
+            **{**asdict(j), "video": str(out / f"video_{n}_{j.scenario}_{j.object_name}.mp4")}
+        )
+    from .sim.collect import ordered_map
+
+    outcomes = []
+    bar = tqdm(
+        ordered_map(run_trial, jobs, workers),
+        total=len(jobs),
+        desc="eval",
+        unit="trial",
+        disable=not progress,
+    )
+    for outcome in bar:
+        outcomes.append(outcome)
+        bar.set_postfix(success=f"{sum(o.success for o in outcomes)}/{len(outcomes)}")
+    report = {
+        "policy": policy,
+        "scenarios": list(scenarios),
+        "objects": list(objects),
+        "trials_per_cell": trials,
+        "seed": seed,
+        "latency": latency,
+        "table": _cells(outcomes, scenarios, objects),
+        "timing": _timing(outcomes),
+        "trials": [asdict(o) for o in outcomes],
+    }
+    (out / "results.json").write_text(json.dumps(report, indent=2, default=str))
+    write_markdown(report, out / "results.md")
+    write_csv(report, out / "results.csv")
+    plot_heatmap(report, out / "success_heatmap.png")
+    return report
