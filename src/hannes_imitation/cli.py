@@ -182,11 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
     authors_checkpoint.register(commands)
 
     from . import train, validate
+    from .control import commands as control_commands
     from .sim import commands as sim_commands
 
     train.register(commands)
     validate.register(commands)
     sim_commands.register(commands)
+    control_commands.register(commands)
     return parser
 
 
