@@ -336,6 +336,10 @@ def test_cli_imports_and_reports_unusable_files(authors_checkpoint, tmp_path, ca
     assert main(["import-checkpoint", str(authors_checkpoint["full"]), "--out", str(out)]) == 0
     assert "weights from policy_state_dict" in capsys.readouterr().out
     assert load_policy(out).config.image_norm == "authors"
+    again = ["import-checkpoint", str(authors_checkpoint["full"]), "--out", str(out)]
+    assert main(again) == 2  # an existing checkpoint is replaced only on purpose
+    assert main([*again, "--overwrite", "--image-norm", "imagenet"]) == 0
+    assert load_policy(out).config.image_norm == "imagenet"
 
     bad = tmp_path / "not_a_checkpoint.pth"
     bad.write_bytes(b"not a zip")

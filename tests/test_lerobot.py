@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -77,6 +79,10 @@ def test_layout(store, lossless):
     src = DatasetStore(store)
     hand = src.read("ref_move_hand", 0, src.n_steps)
     assert stats[ACTION_FEATURE]["max"][0] == pytest.approx(float(hand.max()))
+    pixels = src.read("image_in_hand", 0, src.n_steps).reshape(-1, 3) / 255.0
+    np.testing.assert_allclose(np.ravel(stats[IMAGE_FEATURE]["mean"]), pixels.mean(0))
+    np.testing.assert_allclose(np.ravel(stats[IMAGE_FEATURE]["std"]), pixels.std(0), atol=1e-9)
+    np.testing.assert_allclose(np.ravel(stats[IMAGE_FEATURE]["max"]), pixels.max(0))
 
     tasks = pq.read_table(lossless / "meta/tasks.parquet").to_pylist()
     assert [t["task_index"] for t in tasks] == list(range(len(tasks)))
@@ -137,6 +143,26 @@ def test_many_files_and_labels_from_tasks(store, tmp_path, monkeypatch):
     src = DatasetStore(store)
     for a, b in zip(src.labels, back.labels, strict=True):
         assert (b["scenario"], b["object"], b["source"]) == (a["scenario"], a["object"], "lerobot")
+
+
+def test_import_reads_image_features(store, lossless, tmp_path):
+    """Frames stored in the parquet table as PNG (LeRobot's `image` dtype) instead of video."""
+    out = tmp_path / "images"
+    shutil.copytree(lossless, out)
+    shutil.rmtree(out / "videos")
+    src = DatasetStore(store)
+    frames = src.read("image_in_hand", 0, src.n_steps)
+    pngs = [cv2.imencode(".png", cv2.cvtColor(f, cv2.COLOR_RGB2BGR))[1].tobytes() for f in frames]
+    column = pa.array(
+        [{"bytes": b, "path": None} for b in pngs],
+        type=pa.struct([("bytes", pa.binary()), ("path", pa.string())]),
+    )
+    data = out / "data/chunk-000/file-000.parquet"
+    pq.write_table(pq.read_table(data).append_column(IMAGE_FEATURE, column), data)
+    info = json.loads((out / "meta/info.json").read_text())
+    info["features"][IMAGE_FEATURE] = {"dtype": "image", "shape": [96, 128, 3], "names": None}
+    (out / "meta/info.json").write_text(json.dumps(info))
+    assert_same(store, import_lerobot(out, tmp_path / "back.zarr").path)
 
 
 def test_task_sentences_round_trip():

@@ -181,10 +181,26 @@ def _episode_moments(frame: dict[str, np.ndarray], images: np.ndarray) -> dict[s
         m = _Moments(shape=(values.shape[1],) if values.ndim == 2 else (1,))
         m.add(values.reshape(len(values), -1), (0,))
         moments[key] = m
-    image = _Moments(shape=(3, 1, 1))  # per channel, in [0, 1], as LeRobot stores image stats
-    image.add(images / 255.0, (0, 1, 2))
-    moments[IMAGE_FEATURE] = image
+    moments[IMAGE_FEATURE] = _image_moments(images)
     return moments
+
+
+def _image_moments(images: np.ndarray) -> _Moments:
+    """Per channel, in [0, 1], as LeRobot stores image stats; from 256-bin histograms, which is
+    exact for uint8 frames and much cheaper than float arrays of every pixel."""
+    pixels = images.reshape(-1, images.shape[-1])
+    levels = np.arange(256, dtype=np.float64) / 255.0
+    hists = [np.bincount(pixels[:, c], minlength=256) for c in range(pixels.shape[1])]
+    shape = (len(hists), 1, 1)
+    return _Moments(
+        shape,
+        count=len(images),
+        samples=len(pixels),
+        total=np.array([h @ levels for h in hists]).reshape(shape),
+        squares=np.array([h @ levels**2 for h in hists]).reshape(shape),
+        low=np.array([levels[np.flatnonzero(h)[0]] for h in hists]).reshape(shape),
+        high=np.array([levels[np.flatnonzero(h)[-1]] for h in hists]).reshape(shape),
+    )
 
 
 # --------------------------------------------------------------------------------------- export

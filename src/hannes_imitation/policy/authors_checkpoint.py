@@ -615,21 +615,22 @@ def import_authors_checkpoint(
     *,
     image_norm: str | None = None,
     overrides: list[str] | None = None,
+    overwrite: bool = False,
 ) -> ImportReport:
     """Read a checkpoint of the authors' training script and write this project's checkpoint.
 
     `image_norm` forces the image normalization (default: what the checkpoint's normalizer
     says, the authors' when it says nothing); `overrides` are `key=value` config settings for
     what a checkpoint without a pickled policy cannot tell (horizons, groups)."""
-    from safetensors.torch import load_model  # noqa: F401 - fail early without the policy extra
-
     from .checkpoint import save_policy
     from .config import IMAGE_NORMS, PolicyConfig
     from .diffusion import DiffusionPolicy
 
     if image_norm is not None and image_norm not in IMAGE_NORMS:
         raise HannesError(f"image_norm must be one of {', '.join(IMAGE_NORMS)}")
-    src = Path(src)
+    src, out = Path(src), Path(out)
+    if out.exists() and not overwrite:
+        raise HannesError(f"{out} already exists; choose a new path or pass --overwrite")
     top = load_authors_checkpoint(src)
     state, where = _state_dict_of(top)
     notes: list[str] = []
@@ -709,6 +710,7 @@ def register(commands) -> None:
         metavar="KEY=VALUE",
         help="override one config value, e.g. --set horizon=16 (for state-dict-only files)",
     )
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.set_defaults(func=_cmd_import_checkpoint)
 
 
@@ -717,7 +719,11 @@ def _cmd_import_checkpoint(args) -> int:
 
     require_policy_extra("import-checkpoint")
     report = import_authors_checkpoint(
-        args.checkpoint, args.out, image_norm=args.image_norm, overrides=args.set
+        args.checkpoint,
+        args.out,
+        image_norm=args.image_norm,
+        overrides=args.set,
+        overwrite=args.overwrite,
     )
     print(report.line())
     return 0
