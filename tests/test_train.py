@@ -1,7 +1,13 @@
-"""The training loop on a tiny store: it learns, it resumes exactly, its CLI reports bad input."""
+"""The training loop on a tiny store: it learns, it resumes exactly, its CLI reports bad input,
+and it runs unchanged under `accelerate launch` with several processes."""
 
 import json
 import math
+import os
+import socket
+import subprocess
+import sys
+import textwrap
 
 import pytest
 import torch
@@ -10,7 +16,16 @@ from hannes_imitation.cli import main
 from hannes_imitation.errors import HannesError
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.policy.config import PolicyConfig
-from hannes_imitation.train import BEST, LAST, SPLIT_FILE, STATE_FILE, train
+from hannes_imitation.train import (
+    BEST,
+    HISTORY_FILE,
+    LAST,
+    SPLIT_FILE,
+    STATE_FILE,
+    _Run,
+    make_accelerator,
+    train,
+)
 from tiny_store import write_tiny_store
 
 TINY = PolicyConfig(
@@ -40,8 +55,13 @@ def test_training_reduces_the_loss_and_writes_the_run(store, tmp_path):
 
 
 def test_two_plus_two_epochs_equal_four(store, tmp_path):
+    """Also: a run under an explicit one-process Accelerator is the default run, weight for weight
+    (train.py's default path gave the same weights, bit for bit, as the loop before Accelerate)."""
+    from accelerate import Accelerator, DataLoaderConfiguration
+
     config = PolicyConfig(**{**TINY.to_dict(), "ema": True, "grad_clip": 1.0})
-    whole = train(store, tmp_path / "whole", config, progress=False)
+    explicit = Accelerator(dataloader_config=DataLoaderConfiguration(split_batches=True))
+    whole = train(store, tmp_path / "whole", config, progress=False, accelerator=explicit)
     train(store, tmp_path / "parts", config, stop_after_epoch=2, progress=False)
     resumed = train(None, tmp_path / "parts", resume=True, progress=False)
 
@@ -55,6 +75,120 @@ def test_two_plus_two_epochs_equal_four(store, tmp_path):
         torch.testing.assert_close(b["model"][key], value, rtol=1e-5, atol=1e-6)
     for x, y in zip(a["ema"]["shadow_params"], b["ema"]["shadow_params"], strict=True):
         torch.testing.assert_close(y, x, rtol=1e-5, atol=1e-6)
+
+
+def test_one_process_gets_the_plain_loaders_batches_in_the_seeded_order(store, tmp_path):
+    run = _Run(store, tmp_path / "run", TINY, resume=False)
+    plain = run.loader("train", shuffle_seed=TINY.seed)
+    prepared = make_accelerator().prepare(run.loader("train", shuffle_seed=TINY.seed))
+    orders = []
+    for epoch in (0, 3, 0):
+        plain.sampler.set_epoch(epoch)
+        prepared.set_epoch(epoch)
+        batches = [b["index"].tolist() for b in plain]
+        assert [b["index"].tolist() for b in prepared] == batches
+        assert sorted(i for b in batches for i in b) == list(range(len(plain.dataset)))
+        orders.append(batches)
+    assert orders[0] == orders[2] != orders[1]
+    assert not (tmp_path / "run").exists()  # only train() writes the run folder
+
+
+def test_an_accelerator_that_does_not_split_batches_is_refused_before_writing(store, tmp_path):
+    from accelerate import Accelerator
+
+    with pytest.raises(HannesError, match="must split batches"):
+        train(store, tmp_path / "run", TINY, progress=False, accelerator=Accelerator())
+    assert not (tmp_path / "run").exists()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _launch(args: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
+    """`accelerate launch` of 2 CPU processes (torchrun + gloo underneath; `--device cpu` in the
+    command keeps them off a GPU, which two processes could not share)."""
+    launch = [sys.executable, "-m", "accelerate.commands.launch", "--multi_gpu"]
+    launch += ["--num_processes", "2", "--num_machines", "1", "--mixed_precision", "no"]
+    launch += ["--dynamo_backend", "no", "--main_process_port", str(_free_port())]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run(
+        [*launch, *args], capture_output=True, text=True, timeout=timeout, env=env
+    )
+
+
+def test_hannes_train_under_accelerate_launch_with_two_processes(store, tmp_path):
+    run = tmp_path / "run"
+    sets = ["image_shape=[32,32]", "batch_size=16", "lr=1e-3", "warmup_steps=2", "epochs=1"]
+    args = ["-m", "hannes_imitation.cli", "train", "--dataset", str(store), "--out", str(run)]
+    args += ["--device", "cpu", "--quiet", "--set", "num_workers=0"]
+    done = _launch([*args, *(a for kv in sets for a in ("--set", kv))])
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.count("trained 1 epochs") == 1  # the main process reports, once
+
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["best", "last"]
+    assert load_policy(run / LAST).config.batch_size == 16
+    (record,) = [json.loads(line) for line in (run / HISTORY_FILE).read_text().splitlines()]
+    n_train = len(_Run(None, run, None, resume=True).windows["train"])
+    assert record["processes"] == 2 and record["step"] == math.ceil(n_train / 16)
+    # disjoint shards: every training window once, plus the fill-up of the short last batch
+    assert record["train_samples"] == n_train
+    assert record["train_padding"] == record["step"] * 16 - n_train
+    state = torch.load(run / LAST / STATE_FILE, weights_only=True)
+    rngs = [r["torch"] for r in state["rng_by_process"]]
+    assert len(rngs) == 2 and not torch.equal(*rngs)  # each process its own noise
+
+
+RESUME_SCRIPT = """
+import hashlib, shutil, sys
+import torch
+from accelerate import PartialState
+from accelerate.utils import gather_object
+import hannes_imitation.train as t
+from hannes_imitation.policy.config import PolicyConfig
+from hannes_imitation.train import train
+
+modules, make = [], t._loss_module  # to compare the processes' weights after training
+t._loss_module = lambda policy: modules.append(make(policy)) or modules[-1]
+store, out = sys.argv[1:]
+config = PolicyConfig(image_shape=(32, 32), batch_size=16, lr=1e-3, warmup_steps=2,
+                      num_workers=0, epochs=2, ema=True, grad_clip=1.0)
+train(store, f"{out}/whole", config, device="cpu", progress=False)
+weights = torch.cat([p.detach().flatten() for p in modules[-1].parameters()])
+digests = gather_object([hashlib.sha256(weights.numpy().tobytes()).hexdigest()])
+assert len(digests) == 2 and digests[0] == digests[1], "the processes' weights differ"
+train(store, f"{out}/parts", config, device="cpu", progress=False, stop_after_epoch=1)
+state = PartialState()
+if state.is_main_process:
+    shutil.copytree(f"{out}/parts", f"{out}/other")
+state.wait_for_everyone()
+result = train(None, f"{out}/parts", resume=True, device="cpu", progress=False)
+assert result.epochs_done == 2 and len(result.history) == 2
+state.destroy_process_group()
+"""
+
+
+@pytest.mark.slow
+def test_two_processes_resume_exactly_and_one_process_can_continue(store, tmp_path):
+    script = tmp_path / "resume.py"
+    script.write_text(textwrap.dedent(RESUME_SCRIPT))
+    done = _launch([str(script), str(store), str(tmp_path)])
+    assert done.returncode == 0, done.stderr[-3000:]
+    a = torch.load(tmp_path / "whole" / LAST / STATE_FILE, weights_only=True)
+    b = torch.load(tmp_path / "parts" / LAST / STATE_FILE, weights_only=True)
+    assert [h["train_loss"] for h in b["history"]] == pytest.approx(
+        [h["train_loss"] for h in a["history"]], rel=1e-5
+    )
+    for key, value in a["model"].items():
+        torch.testing.assert_close(b["model"][key], value, rtol=1e-5, atol=1e-6)
+    for x, y in zip(a["ema"]["shadow_params"], b["ema"]["shadow_params"], strict=True):
+        torch.testing.assert_close(y, x, rtol=1e-5, atol=1e-6)
+    # a 2-process run resumed by one process: the main process's RNG, the same epoch order
+    resumed = train(None, tmp_path / "other", resume=True, progress=False)
+    assert resumed.epochs_done == 2 and resumed.history[-1]["processes"] == 1
+    assert math.isfinite(resumed.history[-1]["train_loss"])
 
 
 def test_options_train_bf16_random_crop_batch_norm_ddim(store, tmp_path):

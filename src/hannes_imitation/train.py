@@ -7,13 +7,31 @@ A run folder holds everything about a run: ``run.json`` (dataset, preset), ``con
 stopped and ends where an uninterrupted run would: each epoch's data order comes from
 (seed, epoch) alone, and validation draws its noise from its own seeded generator.
 
-torch is imported inside the functions so that the rest of the CLI runs without it.
+The loop always runs under Hugging Face Accelerate. On one CPU or GPU the Accelerator changes
+nothing (the batches and weights are those of a plain loop); under ``accelerate launch`` (one
+process per GPU, or ``--cpu``) the run is data-parallel:
+
+- ``batch_size`` is the global batch: every process takes batch_size/N samples of each batch of
+  the same seeded epoch order (disjoint shards), so the steps per epoch and the learning-rate
+  schedule do not depend on N. When the epoch's last batch is short it is filled up with the
+  epoch's first samples, so that every process takes the same number of steps
+  (``train_padding`` in the history counts them; ``train_samples`` counts the distinct windows).
+- Only the main process validates, on the whole validation split with the same seeded noise
+  whatever N, writes the run folder (checkpoints, state, history, TensorBoard) and shows the
+  bar; the others wait for it at each epoch's end.
+- ``last`` keeps every process's RNG state: resuming with the same number of processes is exact;
+  with another number the main process restores its own and the others are re-seeded from
+  (seed, rank, epoch), which is deterministic but not the uninterrupted run.
+
+torch and accelerate are imported inside the functions so that the rest of the CLI runs without.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,8 +48,9 @@ RUN_FILE, CONFIG_FILE, SPLIT_FILE, HISTORY_FILE = (
     "history.jsonl",
 )
 LAST, BEST, STATE_FILE = "checkpoints/last", "checkpoints/best", "training_state.pt"
-POLICY_MODULES = ("torch", "torchvision", "diffusers", "safetensors", "tensorboard")
+POLICY_MODULES = ("torch", "torchvision", "diffusers", "safetensors", "tensorboard", "accelerate")
 VAL_SEED_OFFSET = 1_000_003  # validation noise: fixed per run, independent of training RNG
+PROCESS_GROUP_TIMEOUT_S = 2 * 3600  # the other processes wait while the main one validates
 
 
 @dataclass
@@ -58,6 +77,49 @@ def resolve_device(device: str):
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(device)
+
+
+def make_accelerator(device: str = "auto"):
+    """The Accelerator `train` uses unless given one: under `accelerate launch` its processes
+    and devices come from the launcher; alone it is one process on `device`."""
+    from datetime import timedelta
+
+    import torch
+    from accelerate import Accelerator, DataLoaderConfiguration, InitProcessGroupKwargs
+
+    want = resolve_device(device)
+    if want.type == "cuda" and not torch.cuda.is_available():
+        raise HannesError(f"--device {device}: no CUDA device is available here")
+    if want.type == "cuda" and want.index is not None and int(os.environ.get("WORLD_SIZE", 1)) < 2:
+        torch.cuda.set_device(want)  # Accelerate's single device is the current one
+    return Accelerator(
+        cpu=want.type == "cpu",
+        mixed_precision="no",  # precision is the run's config (recorded, kept on --resume)
+        dataloader_config=DataLoaderConfiguration(split_batches=True, even_batches=True),
+        kwargs_handlers=[
+            InitProcessGroupKwargs(timeout=timedelta(seconds=PROCESS_GROUP_TIMEOUT_S))
+        ],
+    )
+
+
+def _check_accelerator(accelerator, device: str, config: PolicyConfig) -> None:
+    """Refuse what the loop would silently get wrong, before anything is written."""
+    if device != "auto" and resolve_device(device).type != accelerator.device.type:
+        raise HannesError(f"--device {device}, but this process runs on {accelerator.device}")
+    if accelerator.mixed_precision != "no":
+        raise HannesError(
+            f"the Accelerator's mixed precision ({accelerator.mixed_precision}) is not used: "
+            "set the run's with --set mixed_precision=bf16"
+        )
+    if accelerator.gradient_accumulation_steps != 1:
+        raise HannesError("gradient accumulation is not supported: raise batch_size instead")
+    if not accelerator.split_batches:
+        raise HannesError("the Accelerator must split batches (batch_size is the global batch)")
+    n = accelerator.num_processes
+    if config.batch_size % n:
+        raise HannesError(
+            f"batch_size {config.batch_size} (the global batch) does not divide among {n} processes"
+        )
 
 
 class _Run:
@@ -110,13 +172,16 @@ class _Run:
                     f"the {part} episodes give no training window: "
                     f"episodes need at least {shortest} steps"
                 )
-        if not resume:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            self.split.save(run_dir / SPLIT_FILE, self.store, identities)
-            (run_dir / CONFIG_FILE).write_text(self.config.to_json())
-            run_info = {"dataset": str(Path(dataset).resolve()), "fingerprint": self.fingerprint}
-            (run_dir / RUN_FILE).write_text(json.dumps(run_info, indent=2))
+        self._identities, self._dataset = identities, dataset
         self.normalizer = fit_normalizer(self.store, self.split.train)
+
+    def write(self) -> None:
+        """Create a new run's folder (the main process, once every process has checked it)."""
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.split.save(self.dir / SPLIT_FILE, self.store, self._identities)
+        (self.dir / CONFIG_FILE).write_text(self.config.to_json())
+        run_info = {"dataset": str(Path(self._dataset).resolve()), "fingerprint": self.fingerprint}
+        (self.dir / RUN_FILE).write_text(json.dumps(run_info, indent=2))
 
     def loader(self, part: str, shuffle_seed: int | None):
         import torch
@@ -126,7 +191,9 @@ class _Run:
 
         c = self.config
         data = WindowDataset(self.store.path, self.windows[part], c.obs_steps, c.horizon)
-        sampler = _EpochPermutation(len(data), shuffle_seed) if shuffle_seed is not None else None
+        sampler = None
+        if shuffle_seed is not None:
+            data, sampler = _Numbered(data), _EpochPermutation(len(data), shuffle_seed)
         return DataLoader(
             data,
             batch_size=c.batch_size,
@@ -147,11 +214,74 @@ class _EpochPermutation:
     def __len__(self) -> int:
         return self.n
 
+    def set_epoch(self, epoch: int) -> None:  # called by Accelerate's prepared loader
+        self.epoch = epoch
+
     def __iter__(self):
         import torch
 
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
         return iter(torch.randperm(self.n, generator=g).tolist())
+
+
+class _Numbered:
+    """A dataset whose items also carry their index: the loop counts the windows it trained on
+    (all processes together), which shows that the processes' shards are disjoint."""
+
+    def __init__(self, data):
+        self.data = data
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __getitem__(self, index: int) -> dict:
+        return {**self.data[index], "index": index}
+
+
+def _loss_module(policy):
+    """The policy's training loss as a module's forward: DistributedDataParallel synchronizes
+    gradients only for what goes through forward. Its parameters are the policy's, in order."""
+    import torch
+
+    class PolicyLoss(torch.nn.Module):
+        def __init__(self, policy):
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, images, encoders, actions):
+            return self.policy.loss(images, encoders, actions)
+
+    return PolicyLoss(policy)
+
+
+def _process_seed(seed: int, rank: int, epoch: int) -> int:
+    """The RNG seed of process `rank` > 0 (the main process keeps the run's own stream)."""
+    return seed + 104_729 * rank + 1_299_709 * epoch
+
+
+def _rng_state() -> dict:
+    import torch
+
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state() if torch.cuda.is_available() else None,
+    }
+
+
+def _restore_rng(state: dict, accelerator, seed: int, epoch: int) -> None:
+    """This process's RNG from a training state: its own when the number of processes is the
+    same; otherwise the main process's is restored and the others are re-seeded."""
+    import torch
+
+    saved = state.get("rng_by_process") or [state["rng"]]
+    rank, n = accelerator.process_index, accelerator.num_processes
+    if len(saved) != n and rank > 0:
+        torch.manual_seed(_process_seed(seed, rank, epoch))
+        return
+    mine = saved[rank if len(saved) == n else 0]
+    torch.set_rng_state(mine["torch"].cpu())
+    if accelerator.device.type == "cuda" and mine.get("cuda") is not None:
+        torch.cuda.set_rng_state(mine["cuda"].cpu())
 
 
 def _to(batch: dict, device) -> tuple:
@@ -189,10 +319,13 @@ def train(
     stop_after_epoch: int | None = None,
     device: str = "auto",
     progress: bool = True,
+    accelerator=None,
 ) -> TrainResult:
     """Train (or, with `resume`, continue) a run. `stop_after_epoch` ends this call early, as an
-    interruption would, leaving a resumable run."""
+    interruption would, leaving a resumable run. `accelerator` (default: `make_accelerator`)
+    must split batches and leave precision to the config. Every process returns the result."""
     import torch
+    from accelerate.utils import broadcast_object_list, gather_object
     from diffusers.optimization import get_cosine_schedule_with_warmup
     from diffusers.training_utils import EMAModel
     from torch.utils.tensorboard import SummaryWriter
@@ -201,15 +334,34 @@ def train(
     from .policy.checkpoint import save_policy
     from .policy.diffusion import DiffusionPolicy
 
+    accelerator = accelerator or make_accelerator(device)
+    main, rank, n_procs = (
+        accelerator.is_main_process,
+        accelerator.process_index,
+        accelerator.num_processes,
+    )
     run = _Run(dataset, Path(run_dir), config, resume)
-    c, dev = run.config, resolve_device(device)
+    c, dev = run.config, accelerator.device
+    _check_accelerator(accelerator, device, c)
+    accelerator.wait_for_everyone()  # every process has checked the folder before it is written
+    if main and not resume:
+        run.write()
+    env_precision = os.environ.get("ACCELERATE_MIXED_PRECISION", "no")
+    if main and env_precision not in ("no", c.mixed_precision):
+        print(
+            f"warning: accelerate's mixed precision {env_precision} is not used; the run's is "
+            f"its config's ({c.mixed_precision}): --set mixed_precision=bf16",
+            file=sys.stderr,
+        )
     train_loader = run.loader("train", shuffle_seed=c.seed)
-    val_loader = run.loader("val", shuffle_seed=None)
+    steps_per_epoch = len(train_loader)  # global batches of batch_size, whatever the processes
+    n_windows = len(train_loader.dataset)
+    val_loader = run.loader("val", shuffle_seed=None) if main else None
 
     torch.manual_seed(c.seed)
     policy = DiffusionPolicy(c, run.normalizer).to(dev)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=c.lr, weight_decay=c.weight_decay)
-    total_steps = len(train_loader) * c.epochs
+    total_steps = steps_per_epoch * c.epochs
     lr_schedule = get_cosine_schedule_with_warmup(optimizer, c.warmup_steps, total_steps)
     ema = EMAModel(policy.parameters(), use_ema_warmup=True, power=c.ema_power) if c.ema else None
 
@@ -218,41 +370,50 @@ def train(
 
     result = TrainResult(run.dir, 0)
     if resume:
-        state = torch.load(run.dir / LAST / STATE_FILE, map_location=dev, weights_only=True)
+        # to the CPU first: under several CPU processes the device is "cpu:0", not a location
+        state = torch.load(run.dir / LAST / STATE_FILE, map_location="cpu", weights_only=True)
         policy.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         lr_schedule.load_state_dict(state["lr_schedule"])
         if ema is not None:
             ema.load_state_dict(state["ema"])
             ema.to(dev)
-        torch.set_rng_state(state["rng"]["torch"].cpu())
-        if dev.type == "cuda" and state["rng"].get("cuda") is not None:
-            torch.cuda.set_rng_state(state["rng"]["cuda"].cpu())
+        _restore_rng(state, accelerator, c.seed, state["epoch"])
         result = TrainResult(run.dir, state["epoch"], state["history"], state["best"])
-    step = result.epochs_done * len(train_loader)
+    elif rank > 0:  # same initial weights everywhere, then each process its own noise
+        torch.manual_seed(_process_seed(c.seed, rank, 0))
+    model, optimizer, train_loader, lr_schedule = accelerator.prepare(
+        _loss_module(policy), optimizer, train_loader, lr_schedule
+    )
+    policy = accelerator.unwrap_model(model).policy  # what EMA, validation and saving see
+    step = result.epochs_done * steps_per_epoch
     last_epoch = min(c.epochs, stop_after_epoch or c.epochs)
 
-    log = SummaryWriter(str(run.dir / "tensorboard"), purge_step=step if resume else None)
+    log = None
+    if main:
+        log = SummaryWriter(str(run.dir / "tensorboard"), purge_step=step if resume else None)
     bar = tqdm(
         total=(last_epoch - result.epochs_done) * len(train_loader),
-        disable=not progress,
+        disable=not (progress and main),
         unit="batch",
         dynamic_ncols=True,
     )
     try:
         for epoch in range(result.epochs_done, last_epoch):
-            policy.train()
-            train_loader.sampler.epoch = epoch
+            model.train()
+            train_loader.set_epoch(epoch)
             loss_sum, seen, t0 = 0.0, 0, time.perf_counter()
+            counts = torch.zeros(n_windows, dtype=torch.int64, device=dev)
             bar.set_description(f"epoch {epoch + 1}/{c.epochs}")
             for batch in train_loader:
                 images, encoders, actions = _to(batch, dev)
+                counts.index_add_(0, batch["index"], torch.ones_like(batch["index"]))
                 with autocast():
-                    loss = policy.loss(images, encoders, actions)
+                    loss = model(images, encoders, actions)
                 optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                accelerator.backward(loss)
                 if c.grad_clip is not None:
-                    torch.nn.utils.clip_grad_norm_(policy.parameters(), c.grad_clip)
+                    accelerator.clip_grad_norm_(model.parameters(), c.grad_clip)
                 optimizer.step()
                 lr_schedule.step()
                 if ema is not None:
@@ -260,54 +421,82 @@ def train(
                 step += 1
                 loss_sum += loss.item() * len(actions)
                 seen += len(actions)
-                log.add_scalar("train/loss", loss.item(), step)
-                log.add_scalar("train/lr", lr_schedule.get_last_lr()[0], step)
-                bar.set_postfix(loss=f"{loss.item():.4f}")
+                mean_loss = accelerator.reduce(loss.detach(), "mean").item()  # all processes
+                if log is not None:
+                    log.add_scalar("train/loss", mean_loss, step)
+                    log.add_scalar("train/lr", lr_schedule.get_last_lr()[0], step)
+                bar.set_postfix(loss=f"{mean_loss:.4f}")
                 bar.update()
             elapsed = time.perf_counter() - t0
-
-            if ema is not None:  # validate and publish the averaged weights
-                ema.store(policy.parameters())
-                ema.copy_to(policy.parameters())
-            metrics = evaluate(policy, val_loader, dev, c.seed + VAL_SEED_OFFSET, autocast)
-            record = {
-                "epoch": epoch + 1,
-                "step": step,
-                "train_loss": loss_sum / seen,
-                **metrics,
-                "lr": lr_schedule.get_last_lr()[0],
-                "samples_per_s": seen / elapsed,
-            }
-            result.history.append(record)
-            result.epochs_done = epoch + 1
-            for key, value in record.items():
-                if key not in ("epoch", "step"):
-                    log.add_scalar(f"epoch/{key}", value, step)
-            extra = {"epoch": epoch + 1, "metrics": record}
-            if metrics["val_action_error"] < result.best_val_action_error:
-                result.best_val_action_error = metrics["val_action_error"]
-                save_policy(policy, run.dir / BEST, run.fingerprint, extra)
-            save_policy(policy, run.dir / LAST, run.fingerprint, extra)
-            if ema is not None:
-                ema.restore(policy.parameters())
-            _save_state(run.dir / LAST / STATE_FILE, policy, optimizer, lr_schedule, ema, result)
-            (run.dir / HISTORY_FILE).write_text(
-                "".join(json.dumps(r) + "\n" for r in result.history)
+            totals = torch.tensor(
+                [loss_sum, seen], dtype=torch.float64, device=dev if n_procs > 1 else "cpu"
             )
-            if progress:
-                tqdm.write(
-                    f"epoch {epoch + 1}: train {record['train_loss']:.4f}  "
-                    f"val {record['val_loss']:.4f}  action error "
-                    f"{record['val_action_error']:.2f}  ({record['samples_per_s']:.0f} samples/s)"
+            loss_sum, seen = accelerator.reduce(totals, "sum").tolist()
+            counts = accelerator.reduce(counts, "sum")
+            distinct = int((counts > 0).sum())
+            rngs = gather_object([_rng_state()]) if n_procs > 1 else [_rng_state()]
+
+            accelerator.wait_for_everyone()
+            record = None
+            if main:  # validate and publish (the averaged weights, with EMA)
+                if ema is not None:
+                    ema.store(policy.parameters())
+                    ema.copy_to(policy.parameters())
+                metrics = evaluate(policy, val_loader, dev, c.seed + VAL_SEED_OFFSET, autocast)
+                record = {
+                    "epoch": epoch + 1,
+                    "step": step,
+                    "train_loss": loss_sum / seen,
+                    **metrics,
+                    "lr": lr_schedule.get_last_lr()[0],
+                    "samples_per_s": seen / elapsed,
+                    "train_samples": distinct,
+                    "train_padding": int(seen) - distinct,
+                    "processes": n_procs,
+                }
+                result.history.append(record)
+                result.epochs_done = epoch + 1
+                for key, value in record.items():
+                    if key not in ("epoch", "step", "processes"):
+                        log.add_scalar(f"epoch/{key}", value, step)
+                extra = {"epoch": epoch + 1, "metrics": record}
+                if metrics["val_action_error"] < result.best_val_action_error:
+                    result.best_val_action_error = metrics["val_action_error"]
+                    save_policy(policy, run.dir / BEST, run.fingerprint, extra)
+                save_policy(policy, run.dir / LAST, run.fingerprint, extra)
+                if ema is not None:
+                    ema.restore(policy.parameters())
+                _save_state(
+                    run.dir / LAST / STATE_FILE, policy, optimizer, lr_schedule, ema, result, rngs
                 )
+                (run.dir / HISTORY_FILE).write_text(
+                    "".join(json.dumps(r) + "\n" for r in result.history)
+                )
+                if progress:
+                    tqdm.write(
+                        f"epoch {epoch + 1}: train {record['train_loss']:.4f}  "
+                        f"val {record['val_loss']:.4f}  action error "
+                        f"{record['val_action_error']:.2f}  "
+                        f"({record['samples_per_s']:.0f} samples/s)"
+                    )
+            accelerator.wait_for_everyone()  # the epoch's checkpoints are all written
+            if n_procs > 1:
+                record, best = broadcast_object_list([record, result.best_val_action_error])
+                if not main:
+                    result.history.append(record)
+                    result.epochs_done, result.best_val_action_error = epoch + 1, best
     finally:
         bar.close()
-        log.close()
+        if log is not None:
+            log.close()
     return result
 
 
-def _save_state(path: Path, policy, optimizer, lr_schedule, ema, result: TrainResult) -> None:
-    """Plain tensors and numbers only, so it loads with torch.load(weights_only=True)."""
+def _save_state(
+    path: Path, policy, optimizer, lr_schedule, ema, result: TrainResult, rngs: list[dict]
+) -> None:
+    """Plain tensors and numbers only, so it loads with torch.load(weights_only=True). `rngs`:
+    each process's RNG state, the main process's first (also as "rng", as before)."""
     import torch
 
     state = {
@@ -315,10 +504,8 @@ def _save_state(path: Path, policy, optimizer, lr_schedule, ema, result: TrainRe
         "optimizer": optimizer.state_dict(),
         "lr_schedule": lr_schedule.state_dict(),
         "ema": ema.state_dict() if ema is not None else None,
-        "rng": {
-            "torch": torch.get_rng_state(),
-            "cuda": torch.cuda.get_rng_state() if torch.cuda.is_available() else None,
-        },
+        "rng": rngs[0],
+        "rng_by_process": rngs,
         "epoch": result.epochs_done,
         "history": result.history,
         "best": result.best_val_action_error,
@@ -343,10 +530,16 @@ def _cmd_train(args) -> int:
             raise HannesError("--out RUN_DIR is required (or --resume RUN_DIR)")
         config = preset(args.preset or "paper").with_overrides(args.set or [])
         result = train(args.dataset, args.out, config, device=args.device, progress=not args.quiet)
-    print(
-        f"trained {result.epochs_done} epochs; best val action error "
-        f"{result.best_val_action_error:.3f}; checkpoints in {result.run_dir / 'checkpoints'}"
-    )
+    from accelerate import PartialState
+
+    state = PartialState()  # the one train() started
+    if state.is_main_process:
+        print(
+            f"trained {result.epochs_done} epochs; best val action error "
+            f"{result.best_val_action_error:.3f}; checkpoints in {result.run_dir / 'checkpoints'}"
+        )
+    if state.use_distributed:
+        state.destroy_process_group()
     return 0
 
 
