@@ -170,7 +170,7 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     summary = result.summary()
     extra = policy.trial_report(sim) if hasattr(policy, "trial_report") else {}
     if writer is not None:
-        writer.close({**summary, "success": sim.status.success, **extra})
+        writer.close({**summary, "success": sim.status.success, **extra}, result.intervention_log)
     if job.video and panels:
         write_panels(panels, Path(job.video))
     return TrialOutcome(

@@ -81,7 +81,7 @@ def _cmd_deploy(args) -> int:
         return writers[index].add_tick, writers[index].add_chunk
 
     def end(index, label, result):
-        writers.pop(index).close(result.summary())
+        writers.pop(index).close(result.summary(), result.intervention_log)
         print(f"trial {index}: {json.dumps(result.summary())}")
 
     threaded = args.device == "hannes"

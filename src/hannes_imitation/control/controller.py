@@ -97,6 +97,7 @@ class TrialResult:
     end: str = "time limit"
     latencies_s: list[float] = field(default_factory=list)
     interventions: dict[str, int] = field(default_factory=dict)
+    intervention_log: list[tuple[float, str]] = field(default_factory=list)
     overruns: int = 0  # ticks the loop started late by more than a period (wall clock only)
 
     @property
@@ -274,3 +275,4 @@ class Controller:
             return f"policy failed: {exc}"
         finally:
             result.interventions = dict(safety.interventions.counts)
+            result.intervention_log = list(safety.interventions.log)

@@ -9,6 +9,7 @@ never truncated. Encoder positions come from `hannes_state['joints'][<dof>]['pos
 from __future__ import annotations
 
 import importlib
+import logging
 import threading
 import time
 
@@ -19,6 +20,8 @@ from ..errors import HannesError
 from ..frames import to_policy_frame
 from .interfaces import Frame, LinkLost, Prosthesis, ProsthesisState
 from .safety import round_half_up
+
+log = logging.getLogger(__name__)
 
 HANNES_MODULE = "pyHannesAPI"
 DEVICE_NAME = "HANNESFA"
@@ -90,9 +93,12 @@ class HannesProsthesis(Prosthesis):
             raise LinkLost(f"{self.device_name} did not take the stop: {exc}") from exc
 
     def disconnect(self) -> None:
+        """Best effort: a link that is already gone cannot be closed more."""
         if self._hannes is not None:
             try:
                 self._hannes.disconnect()
+            except Exception as exc:
+                log.warning("disconnecting %s failed: %s", self.device_name, exc)
             finally:
                 self._hannes = None
 

@@ -9,6 +9,8 @@ integrated into an angle held by a stiff servo (a geared motor does not drift un
 
 from __future__ import annotations
 
+import functools
+import importlib.util
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -45,6 +47,14 @@ MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics wen
 RESTING_SPEED = 0.5  # m/s: below this a deep contact with a support is a solver error
 ENCODER_NOISE_UNITS = 0.3
 USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
+
+
+@functools.cache
+def _load_triton_before_mesa() -> None:
+    """Import triton (which torch imports lazily) before Mesa's software renderer starts: both
+    carry their own LLVM, and triton loaded after a Mesa EGL context segfaults the process."""
+    if importlib.util.find_spec("triton") is not None:
+        importlib.import_module("triton")
 
 
 @dataclass
@@ -255,6 +265,7 @@ class GraspSim:
     def _renderer_for(self, width: int, height: int) -> mujoco.Renderer:
         """One renderer per image size, created on first use (never before a fork)."""
         if (width, height) not in self._renderers:
+            _load_triton_before_mesa()
             try:
                 self._renderers[width, height] = mujoco.Renderer(self.model, height, width)
             except Exception as exc:

@@ -1,0 +1,181 @@
+"""`hannes record`, `hannes deploy` and `hannes eval` in the simulation, end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hannes_imitation.cli import main
+from hannes_imitation.control.trial_store import read_trials
+from hannes_imitation.data.raw import read_raw_demo
+from hannes_imitation.evaluate import TrialJob, run_trial, wilson_interval
+from hannes_imitation.sim.collect import run_demo
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """An untrained policy: enough to run the whole path, not to grasp."""
+    import torch
+
+    from hannes_imitation.policy.checkpoint import save_policy
+    from hannes_imitation.policy.config import PolicyConfig
+    from hannes_imitation.policy.diffusion import DiffusionPolicy
+    from hannes_imitation.policy.normalizer import PolicyNormalizer, RangeNormalizer
+
+    torch.manual_seed(0)
+    normalizer = PolicyNormalizer(
+        action=RangeNormalizer((0.0, 0.0, -30.0), (100.0, 100.0, 30.0)),
+        encoders=RangeNormalizer((0.0, 0.0), (100.0, 100.0)),
+    )
+    policy = DiffusionPolicy(PolicyConfig(image_shape=(32, 32)), normalizer)
+    return save_policy(policy, tmp_path_factory.mktemp("ckpt") / "policy")
+
+
+def test_record_with_scripted_keys_writes_raw_demos_that_merge(tmp_path):
+    script = [[0.0, "enter", True], [0.2, "z", True], [0.5, "z", False]]
+    script += [[0.6 + 0.05 * k, "q", True] for k in range(5)] + [[1.5, "enter", True]]
+    (tmp_path / "keys.json").write_text(json.dumps(script))
+    code = main(
+        [
+            "record",
+            "--device",
+            "sim",
+            "--objects",
+            "013_apple",
+            "--episodes",
+            "2",
+            "--keys",
+            str(tmp_path / "keys.json"),
+            "--out",
+            str(tmp_path / "raw"),
+        ]
+    )
+    assert code == 0
+    demos = sorted((tmp_path / "raw").glob("*.zarr"))
+    assert len(demos) == 2
+    demo = read_raw_demo(demos[0])
+    ps, hand = demo.references["wrist_PS"], demo.references["hand"]
+    t = demo.time  # the simulation clock: the script's times
+    assert np.all(ps[(t > 0.2) & (t < 0.45)] == 30) and np.all(ps[t > 0.6] == 0)
+    assert hand[-1] == 15 and demo.frames.shape[1:] == (480, 640, 3)
+    assert 1.3 < t[-1] < 1.6  # Enter stopped it
+    assert (
+        main(
+            [
+                "dataset",
+                "merge",
+                str(tmp_path / "raw"),
+                "--out",
+                str(tmp_path / "s.zarr"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+
+
+def test_expert_through_the_controller_reproduces_the_collected_demo():
+    for obj in ("004_sugar_box", "061_foam_brick"):
+        demo = run_demo("table", obj, 0)
+        outcome = run_trial(TrialJob("expert", "table", obj, 0, seed=0))
+        assert outcome.success == demo.success
+        assert outcome.timing["interventions"] == {}
+
+
+def test_eval_expert_writes_tables_figures_videos_and_trials(tmp_path):
+    out = tmp_path / "eval"
+    code = main(
+        [
+            "eval",
+            "--policy",
+            "expert",
+            "--scenarios",
+            "table,handover",
+            "--objects",
+            "013_apple",
+            "--trials",
+            "1",
+            "--videos",
+            "1",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    for name in ("results.md", "results.csv", "results.json", "success_heatmap.png"):
+        assert (out / name).stat().st_size > 0
+    assert len(list(out.glob("video_*.mp4"))) == 1
+    report = json.loads((out / "results.json").read_text())
+    assert report["table"]["overall"]["trials"] == 2
+    assert "| 013_apple |" in (out / "results.md").read_text()
+    trials = read_trials(out / "trials.zarr")
+    assert len(trials) == 2 and all(t.summary for t in trials)
+
+
+def test_eval_and_deploy_run_a_checkpoint_end_to_end(checkpoint, tmp_path):
+    out = tmp_path / "eval"
+    code = main(
+        [
+            "eval",
+            "--policy",
+            str(checkpoint),
+            "--scenarios",
+            "shelf",
+            "--objects",
+            "013_apple",
+            "--trials",
+            "1",
+            "--videos",
+            "0",
+            "--latency",
+            "measured",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    report = json.loads((out / "results.json").read_text())
+    assert report["timing"]["inference_ms_median"] > 0
+    code = main(
+        [
+            "deploy",
+            "--checkpoint",
+            str(checkpoint),
+            "--device",
+            "sim",
+            "--trials",
+            "2",
+            "--episode-seconds",
+            "1",
+            "--out",
+            str(tmp_path / "deploy"),
+        ]
+    )
+    assert code == 0
+    trials = read_trials(tmp_path / "deploy" / "trials.zarr")
+    assert len(trials) == 2 and len(trials[0].arrays["chunk_actions"]) >= 4
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["eval", "--policy", "missing/ckpt", "--objects", "013_apple"], "not a checkpoint"),
+        (["eval", "--policy", "expert", "--latency", "soon"], "--latency"),
+        (["eval", "--policy", "expert", "--trials", "0"], "--trials"),
+        (["record", "--keys", "nokeys.json"], "--keys"),
+        (["deploy", "--checkpoint", "missing/ckpt"], "not a checkpoint"),
+    ],
+)
+def test_bad_input_is_exit_2_with_a_message(argv, message, tmp_path, capsys):
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_wilson_interval_matches_the_formula():
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    lo, hi = wilson_interval(10, 10)
+    assert hi == pytest.approx(1.0) and lo == pytest.approx(0.7225, abs=1e-4)
+    lo, hi = wilson_interval(5, 10)
+    assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
