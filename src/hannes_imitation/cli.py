@@ -8,10 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import time
-from pathlib import Path
 
 from tqdm import tqdm
 
@@ -81,38 +78,32 @@ def _cmd_synth(args) -> int:
 
 
 def _cmd_demo(args) -> int:
-    """The main job on embedded defaults; later issues extend it to the full pipeline."""
-    from .data.info import format_info, store_info
-    from .data.merge import merge
-    from .data.preview import pick_episodes, plot_preview
-    from .data.store import DatasetStore
-    from .sim.collect import collect
+    from .pipeline import run_demo
 
-    out = Path(args.out)
-    raw_dir, sim_store, merged = out / "raw", out / "sim.zarr", out / "dataset.zarr"
-    shutil.rmtree(raw_dir, ignore_errors=True)
-    t0 = time.perf_counter()
-    summary = collect(
-        SCENARIOS,
-        SEEN_OBJECTS[:2],
-        1,
-        sim_store,
+    return run_demo(args.out, seed=args.seed, workers=args.workers)
+
+
+def _cmd_reproduce(args) -> int:
+    from dataclasses import replace
+
+    from .control.commands import parse_latency
+    from .pipeline import Plan, machine, run_pipeline
+    from .results_doc import write_results
+
+    plan = replace(
+        Plan(),
+        overrides=tuple(args.set or ()),
+        trials=args.trials,
+        baseline_trials=args.baseline_trials,
+        demos_per_object=args.demos_per_object,
         workers=args.workers,
-        seed=args.seed,
-        raw_dir=raw_dir,
-        overwrite=True,
+        visual_servo=not args.no_visual_servo,
+        latency=parse_latency(args.latency),
     )
-    print(
-        f"[1/3] simulated {summary['trials']} expert demonstrations, kept {summary['kept']}: "
-        f"{sim_store}, raw recordings in {raw_dir}"
-    )
-    report = merge([raw_dir], merged, overwrite=True)
-    print(f"[2/3] merged the raw recordings: {report.summary()}")
-    store = DatasetStore(merged)
-    figure = plot_preview(store, out / "dataset_preview.png", pick_episodes(store, 3))
-    print(f"[3/3] preview figure: {figure}\n")
-    print(format_info(store_info(merged)))
-    print(f"\ndone in {time.perf_counter() - t0:.1f} s; outputs in {out}")
+    if min(plan.trials, plan.baseline_trials, plan.demos_per_object) < 1:
+        raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
+    run_pipeline(plan, args.out)
+    print(f"wrote {write_results(args.out, args.docs, machine())}")
     return 0
 
 
@@ -128,6 +119,20 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--workers", type=int, default=2, help="simulation processes (default 2)")
     demo.set_defaults(func=_cmd_demo)
+
+    reproduce = commands.add_parser(
+        "reproduce", help="the paper's experiments in simulation; writes docs/results.md"
+    )
+    reproduce.add_argument("--out", default="runs/reproduce", help="stage outputs (resumable)")
+    reproduce.add_argument("--docs", default="docs/results.md", help="the results page")
+    reproduce.add_argument("--set", action="append", metavar="KEY=VALUE", help="training config")
+    reproduce.add_argument("--demos-per-object", type=int, default=10)
+    reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
+    reproduce.add_argument("--baseline-trials", type=int, default=10, help="expert/naive trials")
+    reproduce.add_argument("--workers", type=int, default=2)
+    reproduce.add_argument("--latency", default=None, help="none, measured or seconds")
+    reproduce.add_argument("--no-visual-servo", action="store_true")
+    reproduce.set_defaults(func=_cmd_reproduce)
 
     dataset = commands.add_parser("dataset", help="inspect, validate and build dataset stores")
     sub = dataset.add_subparsers(dest="dataset_command", required=True)
@@ -188,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.register(commands)
     validate.register(commands)
     sim_commands.register(commands)
+    __import__(f"{__package__}.bench", fromlist=["register"]).register(commands)
+    __import__(f"{__package__}.bench", fromlist=["register"]).register_export(commands)
+    __import__(f"{__package__}.baselines.commands", fromlist=["register"]).register(commands)
     control_commands.register(commands)
     return parser
 

@@ -26,6 +26,7 @@ from tqdm import tqdm
 from .errors import HannesError
 
 DEFAULT_SEED = 1000
+BUILT_IN_POLICIES = ("expert", "replay", "naive")
 TAIL_AFTER_SUCCESS_S = 0.5
 Z95 = 1.959963984540054
 
@@ -42,7 +43,7 @@ def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float,
 
 @dataclass(frozen=True)
 class TrialJob:
-    policy: str  # a checkpoint path, "expert", "replay", or "visual-servo:SEGMENTER"
+    policy: str  # a checkpoint path, "expert", "replay", "naive" or "visual-servo:SEGMENTER"
     scenario: str
     object_name: str
     index: int
@@ -76,10 +77,12 @@ def _checkpoint_policy(path: str):
 
 def make_policy(job: TrialJob, sim, trial_seed: int):
     """The policy a job names, for one trial of `sim`."""
-    from .sim.backend import ExpertPolicy
+    from .sim.backend import ExpertPolicy, NaivePolicy
 
     if job.policy == "expert":
         return ExpertPolicy(sim, trial_seed)
+    if job.policy == "naive":
+        return NaivePolicy()
     if job.policy == "replay":
         from .control.policies import ReplayPolicy
         from .sim.collect import run_demo
@@ -98,7 +101,7 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
 
 def check_policy_spec(policy: str) -> None:
     """Fail early, in the main process, on a policy that cannot load."""
-    if policy in ("expert", "replay") or policy.startswith("visual-servo"):
+    if policy in BUILT_IN_POLICIES or policy.startswith("visual-servo"):
         return
     from .policy.checkpoint import read_metadata
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from ..errors import HannesError
 
 
-def _latency(text: str | None) -> float | str | None:
+def parse_latency(text: str | None) -> float | str | None:
     if text in (None, "none"):
         return None
     if text == "measured":
@@ -50,7 +50,7 @@ def _options(args, threaded: bool):
     from .controller import ControllerOptions
 
     return ControllerOptions(
-        episode_s=args.episode_seconds, threaded=threaded, latency=_latency(args.latency)
+        episode_s=args.episode_seconds, threaded=threaded, latency=parse_latency(args.latency)
     )
 
 
@@ -126,7 +126,7 @@ def _cmd_eval(args) -> int:
         args.out,
         workers=args.workers,
         seed=args.seed,
-        latency=_latency(args.latency),
+        latency=parse_latency(args.latency),
         videos=args.videos,
         record=not args.no_record,
     )
@@ -173,7 +173,9 @@ def register(commands) -> None:
 
     ev = commands.add_parser("eval", help="closed-loop success in the simulation (Tables II-IV)")
     ev.add_argument(
-        "--policy", required=True, help="a checkpoint, expert, replay, or visual-servo[:SEGMENTER]"
+        "--policy",
+        required=True,
+        help="a checkpoint, expert, replay, naive (no wrist motion), or visual-servo[:SEGMENTER]",
     )
     ev.add_argument("--scenarios", default="table,shelf,handover")
     ev.add_argument("--objects", default="seen", help="seen, unseen, all or ids")

@@ -212,3 +212,20 @@ def sim_device(
         close=lambda: world.sim.close(),
         simulated=True,
     )
+
+
+class NaivePolicy:
+    """The naive baseline: no wrist motion, the hand closed by the user at grasp distance (the
+    simulated user's closing rule). How much the wrist control matters shows against it."""
+
+    obs_steps = 1
+    action_steps = 1
+    controls_hand = False
+
+    def reset(self) -> None:
+        self.wrist: np.ndarray | None = None
+
+    def predict(self, observation: PolicyObservation) -> ActionChunk:
+        if self.wrist is None:
+            self.wrist = observation.encoders[-1].copy()
+        return ActionChunk(np.array([[self.wrist[0], self.wrist[1], 0.0]]), observation.time)

@@ -1,0 +1,227 @@
+"""The paper's experiments end to end: `hannes demo` (small, ~20 min on 2 cores) and
+`hannes reproduce` (the full design, which writes docs/results.md).
+
+Both run the same stages: simulated demonstrations -> training -> offline validation (Fig. 3) ->
+closed-loop evaluation (Tables II-IV) beside the expert and a naive baseline (no wrist motion).
+`reproduce` keeps each stage's output in its folder and skips a stage whose output exists, so an
+interrupted run continues where it stopped; the stage timings are recorded with the machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What to run; the defaults are `hannes reproduce`'s (the paper's design)."""
+
+    objects: tuple[str, ...] = SEEN_OBJECTS
+    unseen: tuple[str, ...] = UNSEEN_OBJECTS
+    scenarios: tuple[str, ...] = SCENARIOS
+    demos_per_object: int = 10
+    preset: str = "cpu-small"
+    overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
+    trials: int = 10  # closed-loop trials per object and scenario for the policy
+    baseline_trials: int = 10  # ... for the expert and the naive baseline
+    visual_servo: bool = True
+    seed: int = 0
+    workers: int = 2
+    latency: float | str | None = None
+
+
+DEMO_PLAN = Plan(
+    objects=("004_sugar_box", "013_apple", "017_orange", "061_foam_brick"),
+    unseen=(),
+    demos_per_object=4,
+    overrides=("epochs=12",),
+    trials=2,
+    baseline_trials=2,
+    visual_servo=False,
+)
+
+
+@dataclass
+class Stages:
+    """Runs named stages once each, timing them into `timings.json`."""
+
+    out: Path
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        path = self.out / "timings.json"
+        if path.exists():
+            self.timings = json.loads(path.read_text())
+
+    def run(self, name: str, done: Path, work: Callable[[], object]) -> None:
+        if done.exists():
+            print(f"[{name}] already done: {done}")
+            return
+        print(f"[{name}] ...")
+        start = time.perf_counter()
+        work()
+        self.timings[name] = round(time.perf_counter() - start, 1)
+        (self.out / "timings.json").write_text(json.dumps(self.timings, indent=2))
+        print(f"[{name}] done in {self.timings[name]:.0f} s")
+
+
+def machine() -> str:
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    return f"{platform.machine()}, {os.cpu_count()} CPU cores, {gpu}, torch {torch.__version__}"
+
+
+def run_pipeline(plan: Plan, out: str | Path) -> dict:
+    """All stages of `plan` into `out`; returns the paths of what they wrote."""
+    from .evaluate import evaluate
+    from .policy.config import preset
+    from .sim.collect import collect
+    from .train import BEST, train
+    from .validate import validate
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "plan.json").write_text(json.dumps(asdict(plan), indent=2))
+    stages = Stages(out)
+    store, run = out / "dataset.zarr", out / "run"
+    checkpoint = run / BEST
+
+    stages.run(
+        "collect",
+        store,
+        lambda: collect(
+            plan.scenarios,
+            plan.objects,
+            plan.demos_per_object,
+            store,
+            workers=plan.workers,
+            seed=plan.seed,
+        ),
+    )
+    config = preset(plan.preset).with_overrides(list(plan.overrides))
+
+    def train_or_resume() -> None:
+        resume = (run / "config.json").exists()
+        train(None if resume else store, run, None if resume else config, resume=resume)
+
+    stages.run("train", out / "run" / "trained.json", lambda: _mark(train_or_resume, run))
+    stages.run(
+        "validate",
+        out / "validate" / "errors.json",
+        lambda: validate(checkpoint, store, out / "validate"),
+    )
+    evaluations = {
+        "policy_seen": (str(checkpoint), plan.objects, plan.trials),
+        "policy_unseen": (str(checkpoint), plan.unseen, plan.trials),
+        "expert_seen": ("expert", plan.objects, plan.baseline_trials),
+        "expert_unseen": ("expert", plan.unseen, plan.baseline_trials),
+        "naive_seen": ("naive", plan.objects, plan.baseline_trials),
+        "naive_unseen": ("naive", plan.unseen, plan.baseline_trials),
+    }
+    if plan.visual_servo and plan.unseen:
+        segmenter = out / "segmenter"
+        stages.run("segmenter", segmenter / "done.json", lambda: _train_segmenter(segmenter, plan))
+        evaluations["visual_servo_unseen"] = (f"visual-servo:{segmenter}", plan.unseen, plan.trials)
+    for name, (policy, objects, trials) in evaluations.items():
+        if not objects:
+            continue
+        stages.run(
+            f"eval {name}",
+            out / name / "results.json",
+            lambda p=policy, o=objects, t=trials, n=name: evaluate(
+                p,
+                plan.scenarios,
+                o,
+                t,
+                out / n,
+                workers=plan.workers,
+                latency=plan.latency,
+                videos=2,
+                record=False,
+            ),
+        )
+    return {"out": out, "timings": stages.timings}
+
+
+def _mark(work: Callable[[], object], run: Path) -> None:
+    work()
+    (run / "trained.json").write_text(json.dumps({"finished": time.time()}))
+
+
+def _train_segmenter(folder: Path, plan: Plan) -> None:
+    from .baselines.segmentation import train_segmenter
+
+    train_segmenter(folder)
+    (folder / "done.json").write_text(json.dumps({"finished": time.time()}))
+
+
+def load_report(out: Path, name: str) -> dict | None:
+    path = out / name / "results.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def summary_table(out: Path) -> str:
+    """One line per evaluation: success per scenario and overall."""
+    lines = ["| evaluation | " + " | ".join(SCENARIOS) + " | overall |", "|---" * 5 + "|"]
+    for name in sorted(p.name for p in out.iterdir() if (p / "results.json").exists()):
+        report = load_report(out, name)
+        table = report["table"]
+        cells = [_rate(table["scenarios"].get(s)) for s in SCENARIOS]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {_rate(table['overall'])} |")
+    return "\n".join(lines)
+
+
+def _rate(entry: dict | None) -> str:
+    if not entry or not entry["trials"]:
+        return "–"
+    return f"{100 * entry['rate']:.0f} % ({entry['successes']}/{entry['trials']})"
+
+
+def record_and_merge(out: Path, seed: int, demos: int = 3) -> None:
+    """The recording path: the scripted expert at the keyboard records raw demos (`hannes
+    record`), which are merged by timestamp into a store and drawn."""
+    from .control.controller import ControllerOptions
+    from .control.session import raw_recorder, run_session
+    from .data.merge import merge
+    from .data.preview import pick_episodes, plot_preview
+    from .data.store import DatasetStore
+    from .sim.backend import sim_device
+
+    raw = out / "recorded_raw"
+    device = sim_device("table", list(DEMO_PLAN.objects), seed, "expert", raw_frames=True)
+    start, end = raw_recorder(raw)
+    run_session(device, None, demos, ControllerOptions(), start, end)
+    print(merge([raw], out / "recorded.zarr", overwrite=True, progress=False).summary())
+    store = DatasetStore(out / "recorded.zarr")
+    plot_preview(store, out / "recorded_preview.png", pick_episodes(store, demos))
+
+
+def run_demo(out: str | Path, seed: int = 0, workers: int = 2) -> int:
+    """`hannes demo`: the whole pipeline at a size that runs in ~20 minutes on 2 cores."""
+    from dataclasses import replace
+
+    out = Path(out)
+    start = time.perf_counter()
+    Stages(out).run("record", out / "recorded.zarr", lambda: record_and_merge(out, seed))
+    run_pipeline(replace(DEMO_PLAN, seed=seed, workers=workers), out)
+    from .validate import format_summary
+
+    validation = json.loads((out / "validate" / "errors.json").read_text())
+    print("\nclosed-loop success (simulated; cpu-small preset on the small demo design)\n")
+    print(summary_table(out))
+    print("\noffline validation, |error| / range on held-out episodes (vs a constant action):")
+    print(format_summary(validation))
+    print("\nfigures:")
+    for path in sorted(out.glob("*/*.png")):
+        print(f"  {path}")
+    print(f"\ndone in {(time.perf_counter() - start) / 60:.1f} min on {machine()}")
+    return 0

@@ -1,0 +1,249 @@
+"""docs/results.md from the outputs of `hannes reproduce`, side by side with the paper's numbers.
+
+Nothing in the page is typed by hand: every number comes from the stage outputs (dataset,
+training history, offline validation, closed-loop evaluations, timings) or from the paper's
+tables, transcribed once below.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from .tasks import SCENARIOS
+
+# The paper's Tables II and III (successes out of 10 on the physical hand) and Table IV (%).
+PAPER_TABLE_II = {
+    "004_sugar_box": (8, 5, 10),
+    "008_pudding_box": (10, 6, 9),
+    "009_gelatin_box": (10, 7, 10),
+    "013_apple": (10, 6, 10),
+    "016_pear": (6, 10, 10),
+    "017_orange": (10, 8, 9),
+    "019_pitcher_base": (7, 9, 8),
+    "021_bleach_cleanser": (8, 4, 10),
+    "024_bowl": (8, 10, 8),
+    "035_power_drill": (10, 6, 7),
+    "044_flat_screwdriver": (1, 7, 7),
+    "056_tennis_ball": (10, 9, 10),
+    "061_foam_brick": (9, 10, 10),
+    "065-b_cups": (4, 3, 9),
+    "065-g_cups": (10, 2, 7),
+}
+PAPER_TABLE_III = {
+    "006_mustard_bottle": (6, 6, 10),
+    "010_potted_meat_can": (4, 8, 4),
+    "011_banana": (8, 8, 10),
+    "025_mug": (6, 6, 9),
+    "055_baseball": (10, 9, 10),
+}
+PAPER_TABLE_IV = {"policy": (68, 74, 86), "visual_servo": (92, 80, 16)}
+TARGETS = {"policy_seen": 0.85, "policy_unseen": 0.80}
+
+
+def _load(out: Path, name: str) -> dict | None:
+    path = out / name / "results.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _pct(entry: dict | None) -> str:
+    if not entry or not entry["trials"]:
+        return "–"
+    lo, hi = entry["ci95"]
+    return f"{100 * entry['rate']:.0f} % [{100 * lo:.0f}–{100 * hi:.0f}]"
+
+
+def _paper_rate(table: dict, column: int) -> str:
+    values = [v[column] for v in table.values()]
+    return f"{100 * sum(values) / (10 * len(values)):.1f} %"
+
+
+def _object_table(report: dict | None, paper: dict, title: str) -> list[str]:
+    if report is None:
+        return [f"### {title}", "", "(not run)", ""]
+    cells = report["table"]["cells"]
+    head = " | ".join(f"{s} (sim / paper)" for s in SCENARIOS)
+    lines = [f"### {title}", "", f"| object | {head} |", "|---" * (1 + len(SCENARIOS)) + "|"]
+    for obj in report["objects"]:
+        row = []
+        for j, s in enumerate(SCENARIOS):
+            c = cells.get(f"{obj}/{s}")
+            sim = f"{c['successes']}/{c['trials']}" if c and c["trials"] else "–"
+            row.append(f"{sim} / {paper[obj][j]}/10" if obj in paper else sim)
+        lines.append(f"| {obj} | " + " | ".join(row) + " |")
+    rates = [
+        f"{_pct(report['table']['scenarios'].get(s))} / {_paper_rate(paper, j)}"
+        for j, s in enumerate(SCENARIOS)
+    ]
+    lines.append("| **rate** | " + " | ".join(rates) + " |")
+    overall = report["table"]["overall"]
+    lines += [
+        "",
+        f"Overall in simulation: {_pct(overall)} ({overall['successes']}/{overall['trials']}); "
+        f"trials left out as sim_invalid: {report['table']['sim_invalid']}.",
+        "",
+    ]
+    return lines
+
+
+def _validation(out: Path, docs_images: Path) -> list[str]:
+    path = out / "validate" / "errors.json"
+    if not path.exists():
+        return ["(offline validation not run)", ""]
+    report = json.loads(path.read_text())
+    figure = out / "validate" / "error_distributions.png"
+    lines = []
+    if figure.exists():
+        shutil.copy(figure, docs_images / "results_offline_validation.png")
+        lines += ["![offline validation](images/results_offline_validation.png)", ""]
+    lines += [
+        "| scenario | DoF | mean | median | p90 | max | constant-action baseline (mean) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in report["rows"]:
+        if r["horizon"] == "all" and r["group"] in (*SCENARIOS, "all"):
+            lines.append(
+                f"| {r['group']} | {r['dof']} | {r['mean']:.3f} | {r['median']:.3f} | "
+                f"{r['p90']:.3f} | {r['max']:.3f} | {r['baseline_mean']:.3f} |"
+            )
+    lines += [
+        "",
+        f"{len(report['episodes'])} held-out episodes; errors are |predicted - recorded| over the "
+        "DoF's range (100, 100, 60), executed horizons h = 0..3 pooled. The paper shows these "
+        "distributions as a figure without numbers (its Fig. 3).",
+        "",
+    ]
+    return lines
+
+
+def _comparison(out: Path) -> list[str]:
+    policy, servo = _load(out, "policy_unseen"), _load(out, "visual_servo_unseen")
+    lines = [
+        "| method | " + " | ".join(SCENARIOS) + " |",
+        "|---" * (1 + len(SCENARIOS)) + "|",
+    ]
+    for name, report, paper in (
+        ("Diffusion Policy (sim)", policy, None),
+        ("Diffusion Policy (paper)", None, PAPER_TABLE_IV["policy"]),
+        ("Visual servo (sim: completed lift)", servo, None),
+        ("Visual servo (paper)", None, PAPER_TABLE_IV["visual_servo"]),
+    ):
+        if paper is not None:
+            lines.append(f"| {name} | " + " | ".join(f"{p} %" for p in paper) + " |")
+        elif report is not None:
+            cells = [_pct(report["table"]["scenarios"].get(s)) for s in SCENARIOS]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if servo is not None:
+        criterion = servo.get("criterion")
+        if criterion:
+            lines.append(
+                "| Visual servo (sim: tracking + final wrist, the paper's criterion) | "
+                + " | ".join(_pct(criterion.get(s)) for s in SCENARIOS)
+                + " |"
+            )
+    return [*lines, ""]
+
+
+def _baselines(out: Path) -> list[str]:
+    lines = [
+        "| policy | objects | " + " | ".join(SCENARIOS) + " | overall |",
+        "|---" * (3 + len(SCENARIOS)) + "|",
+    ]
+    for name in ("expert_seen", "expert_unseen", "naive_seen", "naive_unseen"):
+        report = _load(out, name)
+        if report is None:
+            continue
+        who, objects = name.split("_")
+        cells = [_pct(report["table"]["scenarios"].get(s)) for s in SCENARIOS]
+        lines.append(
+            f"| {who} | {objects} | "
+            + " | ".join(cells)
+            + f" | {_pct(report['table']['overall'])} |"
+        )
+    return [*lines, ""]
+
+
+def _targets(out: Path) -> list[str]:
+    lines = []
+    for name, target in TARGETS.items():
+        report = _load(out, name)
+        if report is None:
+            continue
+        rate = report["table"]["overall"]["rate"] or 0.0
+        verdict = "met" if rate >= target else f"missed by {100 * (target - rate):.0f} points"
+        lines.append(
+            f"- {name}: {100 * rate:.0f} % against a target of {100 * target:.0f} %: {verdict}."
+        )
+    policy, servo = _load(out, "policy_unseen"), _load(out, "visual_servo_unseen")
+    if policy and servo:
+        p = policy["table"]["scenarios"]["handover"]["rate"] or 0.0
+        v = servo["table"]["scenarios"]["handover"]["rate"] or 0.0
+        ahead = "ahead of" if p > v else "not ahead of"
+        lines.append(
+            f"- handover, unseen objects: the policy ({100 * p:.0f} %) is {ahead} the visual "
+            f"servo ({100 * v:.0f} %)."
+        )
+    return [*lines, ""]
+
+
+def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
+    """Write the results page for the reproduce folder `out`."""
+    out, docs = Path(out), Path(docs)
+    images = docs.parent / "images"
+    images.mkdir(parents=True, exist_ok=True)
+    plan = json.loads((out / "plan.json").read_text())
+    timings = (
+        json.loads((out / "timings.json").read_text()) if (out / "timings.json").exists() else {}
+    )
+    config = json.loads((out / "run" / "config.json").read_text())
+    history = [
+        json.loads(line) for line in (out / "run" / "history.jsonl").read_text().splitlines()
+    ]
+    lines = [
+        "# Results: the paper's experiments in simulation",
+        "",
+        f"Generated by `hannes reproduce --out {out}` on {time.strftime('%Y-%m-%d')} ({machine}); "
+        "do not edit by hand.",
+        "",
+        f"**Policy: the `{plan['preset']}` preset"
+        + (f" with {', '.join(plan['overrides'])}" if plan["overrides"] else "")
+        + f"** ({config.get('image_shape')} images, batch {config.get('batch_size')}, "
+        f"{len(history)} epochs), trained on this machine's CPU. These are not the paper "
+        "preset's results: training the paper preset needs a GPU (about 80 hours on this 2-core "
+        "CPU), and no GPU was available to this run.",
+        "",
+        f"Dataset: simulated expert demonstrations, {len(plan['scenarios'])} scenarios x "
+        f"{len(plan['objects'])} objects x {plan['demos_per_object']} (failed or sim_invalid "
+        f"expert trials left out). Closed loop: {plan['trials']} trials per object and scenario "
+        f"for the policies, {plan['baseline_trials']} for the expert and the naive baseline, on "
+        "scenes not used for training; success = object lifted 5 cm and held 0.5 s within 10 s. "
+        "Intervals are 95 % Wilson intervals. The paper's numbers are from the physical hand.",
+        "",
+        "## Offline validation (the paper's Fig. 3)",
+        "",
+        *_validation(out, images),
+        "## Closed loop",
+        "",
+        *_object_table(_load(out, "policy_seen"), PAPER_TABLE_II, "Seen objects (Table II)"),
+        *_object_table(_load(out, "policy_unseen"), PAPER_TABLE_III, "Unseen objects (Table III)"),
+        "### Diffusion Policy vs visual servo, unseen objects (Table IV)",
+        "",
+        *_comparison(out),
+        "### The expert and a naive baseline (hand closes at grasp distance, no wrist motion)",
+        "",
+        *_baselines(out),
+        "### Targets",
+        "",
+        *_targets(out),
+        "## Time per step",
+        "",
+        "| step | seconds |",
+        "|---|---|",
+        *(f"| {k} | {v:.0f} |" for k, v in timings.items()),
+        "",
+    ]
+    docs.parent.mkdir(parents=True, exist_ok=True)
+    docs.write_text("\n".join(lines))
+    return docs

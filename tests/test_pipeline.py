@@ -1,0 +1,47 @@
+"""The end-to-end pipeline on a tiny plan: every stage runs, resumes, and the results page is
+generated from the stage outputs."""
+
+from __future__ import annotations
+
+import json
+
+from hannes_imitation.pipeline import Plan, run_pipeline, summary_table
+from hannes_imitation.results_doc import write_results
+
+TINY = Plan(
+    objects=("013_apple",),
+    unseen=("055_baseball",),
+    scenarios=("table",),
+    demos_per_object=3,
+    overrides=("image_shape=[32, 32]", "epochs=1", "batch_size=16", "num_workers=0"),
+    trials=1,
+    baseline_trials=1,
+    visual_servo=False,
+    workers=1,
+)
+
+
+def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path, capsys):
+    out = tmp_path / "reproduce"
+    run_pipeline(TINY, out)
+    timings = json.loads((out / "timings.json").read_text())
+    assert {"collect", "train", "validate", "eval policy_seen", "eval naive_unseen"} <= set(timings)
+    run_pipeline(TINY, out)  # everything is done: nothing runs again
+    assert "already done" in capsys.readouterr().out
+    assert json.loads((out / "timings.json").read_text()) == timings
+    table = summary_table(out)
+    assert "| policy_seen |" in table and "| expert_unseen |" in table
+    page = write_results(out, tmp_path / "docs" / "results.md", "test machine")
+    text = page.read_text()
+    for heading in (
+        "Offline validation",
+        "Seen objects (Table II)",
+        "Unseen objects (Table III)",
+        "Table IV",
+        "naive baseline",
+        "Time per step",
+    ):
+        assert heading in text
+    assert "| 013_apple |" in text and "/ 10/10" in text  # sim beside the paper's 10/10
+    assert "not the paper preset's results" in text
+    assert (tmp_path / "docs" / "images" / "results_offline_validation.png").exists()
