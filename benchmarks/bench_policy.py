@@ -14,7 +14,6 @@ import argparse
 import resource
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from hannes_imitation.bench import time_calls, training_rate
 from hannes_imitation.data.store import DatasetStore, StoreWriter
 from hannes_imitation.data.windows import WindowDataset, episode_windows
 from hannes_imitation.device import CAMERA
@@ -74,17 +74,8 @@ def latency(policy, config, device, runs: int) -> np.ndarray:
         0, 256, (1, config.obs_steps, 3, *CAMERA.policy_shape[:2]), dtype=torch.uint8, device=device
     )
     encoders = torch.full((1, config.obs_steps, 2), 15000.0, device=device)
-    times = []
-    for i in range(runs + 3):
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        policy.predict(images, encoders)
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        if i >= 3:  # warm-up
-            times.append(time.perf_counter() - t0)
-    return np.array(times) * 1000
+    sync = torch.cuda.synchronize if device.type == "cuda" else None
+    return time_calls(lambda i: policy.predict(images, encoders), runs, warmup=3, sync=sync)
 
 
 def main() -> None:
@@ -134,25 +125,8 @@ def main() -> None:
         loader = DataLoader(
             data, batch_size=config.batch_size, shuffle=True, num_workers=config.num_workers
         )
-        optimizer = torch.optim.AdamW(
-            policy.parameters(), lr=config.lr, weight_decay=config.weight_decay
-        )
-        policy.train()
         batches = iter(loader)
-        timed, t0 = 0, None
-        for i in range(args.train_steps + 1):
-            batch = next(batches)
-            if i == 1:  # the first step is warm-up
-                t0 = time.perf_counter()
-            loss = policy.loss(*(batch[k].to(device) for k in ("images", "encoders", "actions")))
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            if i >= 1:
-                timed += len(batch["actions"])
-        if device.type == "cuda":
-            torch.cuda.synchronize()
-        rate = timed / (time.perf_counter() - t0)
+        rate = training_rate(policy, batches, args.train_steps, device)
         del batches  # stops the loader workers, so their peak RSS is counted below
         print(
             f"training: {rate:.1f} samples/s (batch {config.batch_size}, "

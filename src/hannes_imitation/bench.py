@@ -1,0 +1,482 @@
+"""`hannes bench`: how fast the policy runs here, on every available inference path.
+
+For each path (the eager `DiffusionPolicy`, `FastPolicy` exact and fast, the ONNX export on ONNX
+Runtime, CUDA when there is a GPU) it prints the median and p99 observation-to-action latency at
+batch 1, the rate, the speed-up over the eager path measured in the same run, and the largest
+deviation of its actions from the eager ones for the same noise; then training samples/s at the
+configuration's batch size. Two latencies per fast path:
+
+- "2 frames": both observation frames are encoded in the call (a cold start);
+- "newest": the previous frame was encoded when it arrived (`observe`), so the call encodes the
+  newest frame only; this is the latency a control loop that observes every frame sees.
+
+This is a benchmark, not a test: it asserts nothing (the tests check correctness).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from .errors import HannesError
+
+DEFAULT_RUNS = 200
+EXPORT_FORMATS = ("onnx",)  # kept here so that the CLI needs no torch to list them
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _load() -> list[float] | None:
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
+
+
+def time_calls(
+    fn: Callable[[int], Any],
+    runs: int,
+    warmup: int = 5,
+    before: Callable[[int], Any] | None = None,
+    sync: Callable[[], Any] | None = None,
+):
+    """Milliseconds of `fn(i)` for i in range(runs), after `warmup` untimed calls; `before(i)`
+    runs untimed ahead of each call, `sync()` (e.g. CUDA synchronize) inside the timing."""
+    import numpy as np
+
+    times = []
+    for i in range(-warmup, runs):
+        if before is not None:
+            before(i)
+        if sync is not None:
+            sync()
+        t0 = time.perf_counter()
+        fn(i)
+        if sync is not None:
+            sync()
+        if i >= 0:
+            times.append(time.perf_counter() - t0)
+    return np.array(times) * 1000.0
+
+
+def training_rate(policy, batches: Iterator[dict], steps: int, device) -> float:
+    """Samples/s of full training steps (loss, backward, AdamW), after one warm-up step."""
+    import torch
+
+    config = policy.config
+    optimizer = torch.optim.AdamW(
+        policy.parameters(), lr=config.lr, weight_decay=config.weight_decay
+    )
+    policy.train()
+    timed, t0 = 0, 0.0
+    for i in range(steps + 1):
+        batch = next(batches)
+        if i == 1:
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            t0 = time.perf_counter()
+        loss = policy.loss(*(batch[k].to(device) for k in ("images", "encoders", "actions")))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if i >= 1:
+            timed += len(batch["actions"])
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    policy.eval()
+    return timed / (time.perf_counter() - t0)
+
+
+def random_policy(config=None, seed: int = 0):
+    """A policy with random weights at `config` (default: the paper's), with the device's DoF
+    ranges as action normalizer and encoders spanning 3000..27000 ticks."""
+    import torch
+
+    from .device import DOFS
+    from .policy.config import PolicyConfig
+    from .policy.diffusion import DiffusionPolicy
+    from .policy.normalizer import PolicyNormalizer, RangeNormalizer
+
+    torch.manual_seed(seed)
+    normalizer = PolicyNormalizer(
+        action=RangeNormalizer(tuple(d.low for d in DOFS), tuple(d.high for d in DOFS)),
+        encoders=RangeNormalizer((3000.0, 3000.0), (27000.0, 27000.0)),
+    )
+    return DiffusionPolicy(config or PolicyConfig(), normalizer).eval()
+
+
+def _observations(policy, count: int, seed: int, device="cpu"):
+    """`count` + 1 distinct frames and count encoder readings: observation i is frames
+    (i, i + 1), so consecutive observations share a frame, as in a control loop."""
+    import torch
+
+    from .device import CAMERA
+
+    g = torch.Generator().manual_seed(seed)
+    frames = torch.randint(
+        0, 256, (count + policy.config.obs_steps, 3, *CAMERA.policy_shape[:2]), generator=g
+    ).to(torch.uint8)
+    ticks = policy.normalizer.encoders
+    low, high = torch.tensor(ticks.low), torch.tensor(ticks.high)
+    encoders = low + (high - low) * torch.rand(count, policy.config.obs_steps, 2, generator=g)
+    return frames.to(device), encoders.to(device)
+
+
+class _Path:
+    def __init__(self, name: str, runner, device: str, note: str = ""):
+        self.name, self.runner, self.device, self.note = name, runner, device, note
+
+
+def _paths(policy, threads: int, log: Callable[[str], None]) -> tuple[list[_Path], dict]:
+    """Every inference path available here, built, and how long building took."""
+    import copy
+
+    import torch
+
+    from .policy.fast import FastPolicy, native_available, onnx_available
+
+    paths, setup = [], {}
+
+    def add(name: str, build: Callable[[], Any], device: str = "cpu") -> None:
+        t0 = time.perf_counter()
+        paths.append(_Path(name, build(), device))
+        setup[name] = time.perf_counter() - t0
+
+    native, onnx = native_available(), onnx_available()
+    if native:
+        add(
+            "exact: FastPolicy fp32, C++ loop",
+            lambda: FastPolicy(policy, "exact", denoiser="native"),
+        )
+    add("exact: FastPolicy fp32, torch loop", lambda: FastPolicy(policy, "exact", denoiser="torch"))
+    if onnx:
+        log("exporting the denoiser to ONNX (cached after the first run)...")
+        add(
+            "exact: FastPolicy fp32, ORT loop",
+            lambda: FastPolicy(policy, "exact", denoiser="onnxruntime"),
+        )
+    if native:
+        add(
+            "fast: FastPolicy bf16, C++ loop", lambda: FastPolicy(policy, "fast", denoiser="native")
+        )
+    add("fast: FastPolicy bf16, torch loop", lambda: FastPolicy(policy, "fast", denoiser="torch"))
+    if onnx:
+        from .policy.onnx_export import OnnxPolicy, export_onnx
+
+        def onnx_runner():
+            folder = Path(tempfile.mkdtemp(prefix="hannes_bench_onnx_"))
+            export_onnx(policy, folder)
+            return OnnxPolicy(folder, threads)
+
+        log("exporting the whole policy to ONNX...")
+        add("ONNX: OnnxPolicy (export), ORT fp32", onnx_runner)
+    else:
+        log("onnx, onnxscript or onnxruntime not installed: the ONNX paths are skipped")
+    if not native:
+        log("no C++ compiler: the C++ loop paths are skipped")
+    if torch.cuda.is_available():
+        gpu = copy.deepcopy(policy).cuda().eval()
+        add("eager fp32: DiffusionPolicy", lambda: _EagerRunner(gpu), "cuda")
+        add("exact: FastPolicy fp32, CUDA graphs", lambda: FastPolicy(gpu, "exact"), "cuda")
+        add("fast: FastPolicy bf16, CUDA graphs", lambda: FastPolicy(gpu, "fast"), "cuda")
+    return paths, setup
+
+
+def _latency(runner, frames, encoders, to, runs, newest, device, sync):
+    """Milliseconds per predict on observation i = frames (i, i + 1); with `newest`, frame i
+    was observed (untimed) before the call, as a control loop observes each arriving frame."""
+    import torch
+
+    def call(i):
+        i += 5  # the warm-up calls have i < 0
+        keys = (i, i + 1) if newest else None
+        g = torch.Generator(device).manual_seed(i)
+        runner.predict(frames[i : i + to][None], encoders[i : i + 1], generator=g, frame_keys=keys)
+
+    def before(i):
+        runner.observe(frames[i + 5], key=i + 5)
+
+    return time_calls(call, runs, before=before if newest else None, sync=sync)
+
+
+class _EagerRunner:
+    """DiffusionPolicy.predict with the runner interface (no frame cache)."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def predict(self, images, encoders, generator=None, noise=None, frame_keys=None):
+        return self.policy.predict(images, encoders, generator)
+
+
+def run_bench(
+    checkpoint: str | Path | None = None,
+    threads: int = 2,
+    runs: int = DEFAULT_RUNS,
+    train_steps: int = 2,
+    deviation_samples: int = 8,
+    log: Callable[[str], None] = lambda line: None,
+) -> dict[str, Any]:
+    """Measure every path; returns the report that `format_report` prints."""
+    import copy
+
+    import numpy as np
+    import torch
+
+    from .device import DOFS
+
+    torch.set_num_threads(threads)
+    load_before = _load()
+    if checkpoint is not None:
+        from .policy.checkpoint import load_policy
+
+        policy, source = load_policy(checkpoint), str(checkpoint)
+    else:
+        policy, source = random_policy(), "random weights (seed 0), paper configuration"
+    config, to = policy.config, policy.config.obs_steps
+    paths, setup = _paths(policy, threads, log)
+    paths.insert(0, _Path("eager fp32: DiffusionPolicy", _EagerRunner(policy), "cpu"))
+    ranges = torch.tensor([d.high - d.low for d in DOFS])
+    normalize = policy.normalizer.action.normalize
+
+    # Deviation from the eager path on the same device, same observations, same generator
+    # seeds (a CUDA generator draws other numbers than a CPU one, hence one reference each).
+    frames, encoders = _observations(policy, deviation_samples, seed=1)
+    references: dict[str, list] = {}
+    for path in paths:
+        if path.device not in references:
+            eager = next(p.runner for p in paths if p.device == path.device)
+            references[path.device] = [
+                eager.predict(
+                    frames[i : i + to][None].to(path.device),
+                    encoders[i : i + 1].to(path.device),
+                    torch.Generator(path.device).manual_seed(i),
+                ).chunk.cpu()
+                for i in range(deviation_samples)
+            ]
+    rows = []
+    for path in paths:
+        dev, runner = path.device, path.runner
+        worst_norm = worst_pct = 0.0
+        for i, ref in enumerate(references[dev]):
+            out = runner.predict(
+                frames[i : i + to][None].to(dev),
+                encoders[i : i + 1].to(dev),
+                generator=torch.Generator(dev).manual_seed(i),
+            ).chunk.cpu()
+            worst_pct = max(worst_pct, float(((out - ref).abs() / ranges).max()) * 100)
+            worst_norm = max(worst_norm, float((normalize(out) - normalize(ref)).abs().max()))
+        sync = torch.cuda.synchronize if dev == "cuda" else None
+        fr, enc = _observations(policy, runs + 8, seed=2, device=dev)
+        cached = (False,) if isinstance(runner, _EagerRunner) else (False, True)
+        for newest in cached:
+            ms = _latency(runner, fr, enc, to, runs, newest, dev, sync)
+            row = {
+                "path": path.name,
+                "device": dev,
+                "frames_encoded": 1 if newest else to,
+                "median_ms": float(np.median(ms)),
+                "p99_ms": float(np.percentile(ms, 99)),
+                "hz": float(1000.0 / np.median(ms)),
+                "max_deviation_normalized": worst_norm,
+                "max_deviation_range_pct": worst_pct,
+            }
+            rows.append(row)
+            log(
+                f"{path.name} ({dev}, {row['frames_encoded']} frame(s) encoded): median "
+                f"{row['median_ms']:.2f} ms, max deviation {worst_norm:.1e}"
+            )
+    base = {r["device"]: r["median_ms"] for r in rows if r["path"].startswith("eager")}
+    for r in rows:
+        r["speedup_vs_eager"] = base[r["device"]] / r["median_ms"]
+        r["speedup_vs_cpu_eager"] = base["cpu"] / r["median_ms"]
+
+    training = []
+    if train_steps > 0:
+        devices = [torch.device("cpu")]
+        if torch.cuda.is_available():
+            devices.append(torch.device("cuda"))
+        for device in devices:
+            model = copy.deepcopy(policy).to(device)
+            log(f"training: {train_steps} steps at batch {config.batch_size} on {device}...")
+            rate = training_rate(
+                model, _synthetic_batches(policy, config.batch_size), train_steps, device
+            )
+            training.append(
+                {
+                    "device": device.type,
+                    "batch_size": config.batch_size,
+                    "precision": "fp32",
+                    "samples_per_s": rate,
+                }
+            )
+    return {
+        "machine": {
+            "cpu": _cpu_name(),
+            "cores": os.cpu_count(),
+            "threads": threads,
+            "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+            "torch": torch.__version__,
+            "onnxruntime": _version("onnxruntime"),
+            "load_average_before": load_before,
+            "load_average_after": _load(),
+        },
+        "policy": {
+            "source": source,
+            "image_shape": list(config.image_shape),
+            "sampler": config.sampler,
+            "steps": config.num_inference_steps,
+        },
+        "runs": runs,
+        "setup_s": setup,
+        "inference": rows,
+        "training": training,
+    }
+
+
+def _synthetic_batches(policy, batch_size: int) -> Iterator[dict]:
+    """One random training batch of the camera's image size, repeated (compute speed only)."""
+    import torch
+
+    from .device import CAMERA
+
+    c = policy.config
+    g = torch.Generator().manual_seed(3)
+    batch = {
+        "images": torch.randint(
+            0, 256, (batch_size, c.obs_steps, 3, *CAMERA.policy_shape[:2]), generator=g
+        ).to(torch.uint8),
+        "encoders": 3000 + 24000 * torch.rand(batch_size, c.obs_steps, 2, generator=g),
+        "actions": 100 * torch.rand(batch_size, c.horizon, 3, generator=g),
+    }
+    while True:
+        yield batch
+
+
+def _version(module: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(module)
+    except PackageNotFoundError:
+        return None
+
+
+def format_report(report: dict[str, Any]) -> str:
+    m, p = report["machine"], report["policy"]
+    lines = [
+        f"policy: {p['source']}; images {p['image_shape'][0]}x{p['image_shape'][1]}, "
+        f"{p['steps']} {p['sampler'].upper()} steps, batch 1",
+        f"machine: {m['cpu']}, {m['cores']} cores, {m['threads']} threads"
+        + (f", GPU {m['gpu']}" if m["gpu"] else ", no GPU")
+        + f"; torch {m['torch']}, onnxruntime {m['onnxruntime'] or '-'}; load average "
+        f"{_fmt_load(m['load_average_before'])} before, {_fmt_load(m['load_average_after'])} after",
+        "",
+        f"{'path':38} {'dev':4} {'frames':>6} {'median ms':>9} {'p99 ms':>8} {'Hz':>7} "
+        f"{'speed-up':>8} {'max dev':>9} {'% range':>8}",
+    ]
+    for r in report["inference"]:
+        lines.append(
+            f"{r['path']:38} {r['device']:4} {r['frames_encoded']:>6} {r['median_ms']:>9.2f} "
+            f"{r['p99_ms']:>8.2f} {r['hz']:>7.1f} {r['speedup_vs_eager']:>7.1f}x "
+            f"{r['max_deviation_normalized']:>9.1e} {r['max_deviation_range_pct']:>8.3f}"
+        )
+    lines += [
+        "",
+        "frames: frames encoded in the call (1: the previous one was observed when it arrived).",
+        "speed-up: over the eager path on the same device in this run; max dev: largest "
+        "|action - eager action| for the same noise, normalized units and % of the DoF's range.",
+    ]
+    for name, seconds in report["setup_s"].items():
+        lines.append(f"setup: {name}: {seconds:.1f} s")
+    for t in report["training"]:
+        lines.append(
+            f"training ({t['device']}, batch {t['batch_size']}, {t['precision']}): "
+            f"{t['samples_per_s']:.1f} samples/s"
+        )
+    return "\n".join(lines)
+
+
+def _fmt_load(load) -> str:
+    return "/".join(f"{x:.2f}" for x in load) if load else "?"
+
+
+def _cmd_bench(args) -> int:
+    from .train import require_policy_extra
+
+    require_policy_extra("bench")
+    if args.threads < 1 or args.runs < 1 or args.train_steps < 0:
+        raise HannesError("--threads and --runs must be >= 1, --train-steps >= 0")
+    log = (lambda line: None) if args.json else print
+    report = run_bench(args.checkpoint, args.threads, args.runs, args.train_steps, log=log)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print()
+        print(format_report(report))
+    return 0
+
+
+def register(commands) -> None:
+    """Add `hannes bench` to the CLI's subcommands."""
+    p = commands.add_parser("bench", help="inference latency of every path, training speed")
+    p.add_argument("--checkpoint", help="policy checkpoint (default: random paper-size weights)")
+    p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=DEFAULT_RUNS,
+        help=f"timed calls per path (default {DEFAULT_RUNS})",
+    )
+    p.add_argument("--train-steps", type=int, default=2, help="timed training steps (0: skip)")
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(func=_cmd_bench)
+
+
+def _cmd_export(args) -> int:
+    from .train import require_policy_extra
+
+    require_policy_extra("export")
+    if args.format not in EXPORT_FORMATS:
+        raise HannesError(
+            f"unknown export format {args.format!r}; formats: {', '.join(EXPORT_FORMATS)}"
+        )
+    from .policy import onnx_export
+
+    onnx_export.require_onnx("hannes export")
+    t0 = time.perf_counter()
+    out = onnx_export.export_checkpoint(args.checkpoint, args.out, args.format)
+    files = ", ".join((onnx_export.ENCODER_FILE, onnx_export.DENOISER_FILE, onnx_export.META_FILE))
+    print(f"exported {args.checkpoint} to {out} ({files}) in {time.perf_counter() - t0:.1f} s")
+    if not _version("onnxruntime"):
+        print("onnxruntime is not installed: the export was not checked against PyTorch")
+        return 0
+    deviation = onnx_export.check_export(args.checkpoint, out)
+    print(
+        f"check: ONNX Runtime vs PyTorch on a random observation, same noise: max |difference| "
+        f"{deviation:.1e} (normalized action units)"
+    )
+    return 0
+
+
+def register_export(commands) -> None:
+    """Add `hannes export` to the CLI's subcommands."""
+    p = commands.add_parser("export", help="export a policy checkpoint (ONNX) for deployment")
+    p.add_argument("--checkpoint", required=True, help="checkpoint folder (run/checkpoints/best)")
+    p.add_argument("--format", default="onnx", help="onnx (the default and only format)")
+    p.add_argument("--out", required=True, help="folder to write the graphs and their JSON into")
+    p.set_defaults(func=_cmd_export)

@@ -1,0 +1,119 @@
+"""`hannes export --format onnx`: the graphs on ONNX Runtime give PyTorch's actions."""
+
+import json
+import sys
+
+import pytest
+import torch
+
+from hannes_imitation import cli
+from hannes_imitation.bench import random_policy
+from hannes_imitation.errors import HannesError
+from hannes_imitation.policy.checkpoint import save_policy
+from hannes_imitation.policy.config import PolicyConfig
+from hannes_imitation.policy.fast import FastPolicy
+
+pytest.importorskip("onnxscript")
+pytest.importorskip("onnxruntime")
+
+from hannes_imitation.policy import onnx_export
+from hannes_imitation.policy.onnx_export import OnnxPolicy
+
+# 4 DDPM steps keep the unrolled loop (and the export) short; the loop is the same for 10.
+TINY = PolicyConfig(
+    image_shape=(32, 32), down_dims=(16, 32), num_train_timesteps=4, num_inference_steps=4
+)
+
+
+def observation(batch, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    images = torch.randint(0, 256, (batch, 2, 3, 96, 128), generator=g).to(torch.uint8)
+    encoders = 3000 + 24000 * torch.rand(batch, 2, 2, generator=g)
+    return images, encoders
+
+
+def gap(policy, a, b) -> float:
+    norm = policy.normalizer.action.normalize
+    return float((norm(a) - norm(b)).abs().max())
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    """A checkpoint and its export, written by `hannes export`."""
+    root = tmp_path_factory.mktemp("onnx")
+    policy = random_policy(TINY, seed=2)
+    save_policy(policy, root / "ckpt")
+    cache = root / "cache"
+    mp = pytest.MonkeyPatch()
+    mp.setenv("HANNES_IMITATION_CACHE", str(cache))
+    code = cli.main(["export", "--checkpoint", str(root / "ckpt"), "--out", str(root / "onnx")])
+    mp.undo()
+    assert code == 0
+    return policy, root
+
+
+def test_hannes_export_writes_the_graphs_and_checks_them(exported, capsys):
+    policy, root = exported
+    folder = root / "onnx"
+    for name in ("encoder.onnx", "denoiser.onnx", "onnx_policy.json"):
+        assert (folder / name).is_file()
+    meta = json.loads((folder / "onnx_policy.json").read_text())
+    assert meta["noise_draws"] == 4 and meta["frame_shape"] == [3, 96, 128]
+    assert meta["policy"]["config"] == policy.config.to_dict()
+    assert meta["policy"]["normalizer"] == policy.normalizer.to_dict()
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_the_onnx_runner_gives_the_pytorch_actions_for_the_same_generator(exported, batch):
+    policy, root = exported
+    runner = OnnxPolicy(root / "onnx", threads=1)
+    images, encoders = observation(batch)
+    eager = policy.predict(images, encoders, generator=torch.Generator().manual_seed(5))
+    out = runner.predict(images, encoders, generator=torch.Generator().manual_seed(5))
+    assert out.chunk.shape == eager.chunk.shape and out.executed.shape == (batch, 4, 3)
+    assert gap(policy, out.chunk, eager.chunk) <= 1e-4
+
+
+def test_the_onnx_runner_caches_frames_and_checks_their_shape(exported):
+    _, root = exported
+    runner = OnnxPolicy(root / "onnx", threads=1)
+    images, encoders = observation(1)
+    noise = runner.draw_noise(1, torch.Generator().manual_seed(0))
+    runner.observe(images[0, 0].permute(1, 2, 0).numpy(), key="t0")  # (H, W, 3) as it arrives
+    cached = runner.predict(images, encoders, noise=noise, frame_keys=("t0", "t1")).chunk
+    plain = runner.predict(images, encoders, noise=noise).chunk
+    torch.testing.assert_close(cached, plain)
+    with pytest.raises(HannesError, match="takes frames of shape"):
+        runner.encode(torch.zeros((1, 3, 48, 64), dtype=torch.uint8))
+
+
+def test_fast_policy_runs_its_loop_on_onnx_runtime_from_the_cached_graph(exported, monkeypatch):
+    policy, root = exported
+    monkeypatch.setenv("HANNES_IMITATION_CACHE", str(root / "cache"))  # filled by the export
+    graphs = list((root / "cache" / "denoisers").glob("*.onnx"))
+    assert len(graphs) == 1
+    stamp = graphs[0].stat().st_mtime_ns
+    images, encoders = observation(2)
+    eager = policy.predict(images, encoders, generator=torch.Generator().manual_seed(9)).chunk
+    fast = FastPolicy(policy, "exact", denoiser="onnxruntime")
+    assert fast.denoiser_backend == "onnxruntime"
+    out = fast.predict(images, encoders, generator=torch.Generator().manual_seed(9)).chunk
+    assert gap(policy, out, eager) <= 1e-4
+    assert graphs[0].stat().st_mtime_ns == stamp  # same weights: not exported again
+    assert len(list((root / "cache" / "denoisers").glob("*.onnx"))) == 1
+
+
+def test_user_errors_exit_2_with_one_line(exported, monkeypatch, capsys, tmp_path):
+    _, root = exported
+    ckpt = str(root / "ckpt")
+    assert cli.main(["export", "--checkpoint", str(tmp_path / "none"), "--out", "x"]) == 2
+    assert "is not a checkpoint" in capsys.readouterr().err
+    assert cli.main(["export", "--checkpoint", ckpt, "--format", "tflite", "--out", "x"]) == 2
+    assert "unknown export format 'tflite'" in capsys.readouterr().err
+    with pytest.raises(HannesError, match="not an ONNX export"):
+        OnnxPolicy(tmp_path)
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # as if it were not installed
+    with pytest.raises(HannesError, match="onnxruntime"):
+        OnnxPolicy(root / "onnx")
+    with pytest.raises(HannesError, match="onnxruntime"):
+        onnx_export.DenoiserSession(root / "onnx" / "denoiser.onnx")
