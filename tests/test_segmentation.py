@@ -117,5 +117,5 @@ def test_cli_trains_a_segmenter_and_reports_bad_input(tmp_path, capsys):
     argv[3] = str(tmp_path / "taken")
     assert main([*argv, "--frames", "6", "--epochs", "1"]) == 2
     assert "not a segmenter checkpoint" in capsys.readouterr().err
-    assert main(["baseline", "check", "--trials", "1"]) == 2
-    assert "--segmenter" in capsys.readouterr().err
+    assert main(["eval", "--policy", "visual-servo:", "--out", str(tmp_path / "e")]) == 2
+    assert "train-segmenter" in capsys.readouterr().err

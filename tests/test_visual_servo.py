@@ -18,7 +18,6 @@ from hannes_imitation.baselines.visual_servo import (
     ServoConfig,
     VisualServoPolicy,
     load_visual_servo,
-    run_sim_trial,
     servo_rates,
 )
 from hannes_imitation.control.interfaces import Policy, PolicyObservation
@@ -31,6 +30,7 @@ from hannes_imitation.device import (
     WRIST_PS_RANGE_DEG,
 )
 from hannes_imitation.errors import HannesError
+from hannes_imitation.evaluate import TrialJob, check_policy_spec, run_trial
 
 H, W = CAMERA.policy_height, CAMERA.policy_width
 INTRINSICS = Intrinsics.for_frame(W, H)
@@ -94,7 +94,8 @@ def run(policy, world, ticks, trigger_at=None):
     for k in range(ticks):
         trigger = trigger_at is not None and k >= trigger_at
         chunk = policy.predict(world.observation(trigger))
-        assert chunk.actions.shape == (1, 3) and chunk.start_time == world.time
+        assert chunk.actions.shape == (4, 3) and chunk.start_time == world.time
+        assert np.all(chunk.actions == chunk.actions[0])  # one action, held for late ticks
         actions.append(chunk.actions[0].copy())
         world.apply(chunk.actions[0])
     return np.array(actions)
@@ -282,7 +283,7 @@ def test_missing_segmenter_is_a_clear_hannes_error(tmp_path):
     with pytest.raises(HannesError, match="not a segmenter checkpoint"):
         load_visual_servo(tmp_path / "empty")
     with pytest.raises(HannesError, match="segmenter"):
-        run_sim_trial("table", "025_mug", 0)
+        check_policy_spec("visual-servo:")
 
 
 # -- the simulation ----------------------------------------------------------------------------
@@ -323,7 +324,10 @@ def test_image_motion_signs_match_the_simulation():
 
 
 def test_closed_loop_on_true_masks_tracks_and_ends_in_the_right_wrist_configuration():
-    result = run_sim_trial("table", "006_mustard_bottle", 1, ground_truth=True)
+    outcome = run_trial(
+        TrialJob("visual-servo:ground-truth", "table", "006_mustard_bottle", 0, seed=0)
+    )
+    result = {**outcome.extra, "lifted": outcome.success}
     assert result["tracking_ok"] and result["in_view_share"] == 1.0
     assert result["decision"] == result["planned"] == "side"
     assert result["wrist_ok"] and result["normal_error_deg"] < 10

@@ -27,6 +27,8 @@ from .errors import HannesError
 
 DEFAULT_SEED = 1000
 BUILT_IN_POLICIES = ("expert", "replay", "naive")
+GROUND_TRUTH = "ground-truth"  # visual-servo:ground-truth servos on the simulation's true masks
+LIFT_OBSERVED_S = 2.0  # a trial ends this long into the user's lift when nothing was lifted
 TAIL_AFTER_SUCCESS_S = 0.5
 Z95 = 1.959963984540054
 
@@ -90,10 +92,17 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
         demo = run_demo(job.scenario, job.object_name, job.index, base_seed=job.seed)
         return ReplayPolicy(demo.actions)
     if job.policy.startswith("visual-servo"):
-        from .baselines.visual_servo import load_visual_servo
+        from .baselines.visual_servo import (
+            GroundTruthSegmenter,
+            TrialScorer,
+            VisualServoPolicy,
+            load_visual_servo,
+        )
 
         _, _, segmenter = job.policy.partition(":")
-        return load_visual_servo(segmenter or None)
+        if segmenter == GROUND_TRUTH:
+            return VisualServoPolicy(GroundTruthSegmenter(sim), None, TrialScorer(sim))
+        return load_visual_servo(segmenter or None, sim=sim)
     from .control.policies import DiffusionPolicyRunner
 
     return DiffusionPolicyRunner(_checkpoint_policy(job.policy), seed=trial_seed)
@@ -101,7 +110,14 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
 
 def check_policy_spec(policy: str) -> None:
     """Fail early, in the main process, on a policy that cannot load."""
-    if policy in BUILT_IN_POLICIES or policy.startswith("visual-servo"):
+    if policy in BUILT_IN_POLICIES:
+        return
+    if policy.startswith("visual-servo"):
+        from .baselines.visual_servo import load_visual_servo
+
+        _, _, segmenter = policy.partition(":")
+        if segmenter != GROUND_TRUTH:
+            load_visual_servo(segmenter or None)
         return
     from .policy.checkpoint import read_metadata
 
@@ -151,6 +167,8 @@ def run_trial(job: TrialJob) -> TrialOutcome:
             return "sim_invalid"
         if success_at and sim.time - success_at[0] >= TAIL_AFTER_SUCCESS_S:
             return "success"
+        if sim.user.lifting and sim.time - sim.user.lift_started > LIFT_OBSERVED_S:
+            return "lifted without the object"
         return None
 
     prosthesis = SimProsthesis(world)
@@ -194,8 +212,9 @@ def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
     """Successes and valid trials per (object, scenario), per scenario and overall."""
     valid = [o for o in outcomes if not o.sim_invalid]
 
-    def count(members):
-        k, n = sum(o.success for o in members), len(members)
+    def count(members, key=None):
+        k = sum(bool(o.extra[key]) if key else o.success for o in members)
+        n = len(members)
         lo, hi = wilson_interval(k, n)
         return {"successes": k, "trials": n, "rate": k / n if n else None, "ci95": [lo, hi]}
 
@@ -208,6 +227,12 @@ def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
         "scenarios": {s: count([t for t in valid if t.scenario == s]) for s in scenarios},
         "overall": count(valid),
         "sim_invalid": len(outcomes) - len(valid),
+        # the paper's criterion for the visual servo (tracking + final wrist), where scored
+        "criterion": {
+            s: count([t for t in scored if t.scenario == s], "success") for s in scenarios
+        }
+        if (scored := [t for t in valid if "tracking_ok" in t.extra])
+        else None,
     }
 
 
@@ -254,6 +279,12 @@ def write_markdown(report: dict, path: Path) -> None:
     lines.append(
         "| **rate** | " + " | ".join(_pct(table["scenarios"][s]) for s in scenarios) + " |"
     )
+    if table.get("criterion"):
+        lines += [
+            "| paper's criterion (tracking + final wrist) | "
+            + " | ".join(_pct(table["criterion"][s]) for s in scenarios)
+            + " |"
+        ]
     timing = report["timing"]
     lines += [
         "",

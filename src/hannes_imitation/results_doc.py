@@ -136,7 +136,7 @@ def _comparison(out: Path) -> list[str]:
             cells = [_pct(report["table"]["scenarios"].get(s)) for s in SCENARIOS]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if servo is not None:
-        criterion = servo.get("criterion")
+        criterion = servo["table"].get("criterion")
         if criterion:
             lines.append(
                 "| Visual servo (sim: tracking + final wrist, the paper's criterion) | "

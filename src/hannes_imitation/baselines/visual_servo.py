@@ -27,8 +27,8 @@ Three phases, as on the real hand (seed-spec 5.1):
 
 `load_visual_servo(path)` builds it from a segmenter checkpoint; `GroundTruthSegmenter(sim)`
 replaces the network by the simulation's true masks (for measuring the servo alone);
-`TrialScorer` scores a simulated trial the paper's way for this method; `run_sim_trial` runs one
-trial in the control runtime, as `hannes eval` does, for `hannes baseline check`.
+`TrialScorer` scores a simulated trial the paper's way for this method (`hannes eval --policy
+visual-servo:DIR`, or `visual-servo:ground-truth` to measure the servo alone).
 """
 
 from __future__ import annotations
@@ -346,8 +346,8 @@ class VisualServoPolicy:
         )
         if self.scorer is not None:
             self.scorer.observe(self)
-        action = np.array([[np.clip(hand, HAND.low, HAND.high), self.fe_reference, ps]])
-        return ActionChunk(action, observation.time)
+        action = np.array([np.clip(hand, HAND.low, HAND.high), self.fe_reference, ps])
+        return ActionChunk.held(action, observation.time)
 
     def trial_report(self, sim=None) -> dict:
         """What `hannes eval` adds to a trial's record: the paper's criterion for this method
@@ -508,62 +508,3 @@ class TrialScorer:
             "success_and_lift": bool(tracking_ok and wrist_ok and sim.status.success),
             "sim_invalid": sim.status.sim_invalid,
         }
-
-
-LIFT_OBSERVED_S = 2.0  # a trial ends this long into the user's lift if nothing was lifted
-TAIL_AFTER_SUCCESS_S = 0.5  # ...and this long after a successful lift
-
-
-def run_sim_trial(
-    scenario: str,
-    object_name: str,
-    seed: int,
-    segmenter: Labeller | None = None,
-    *,
-    ground_truth: bool = False,
-    config: ServoConfig | None = None,
-) -> dict:
-    """One simulated trial of the baseline in the control runtime (controller, safety filter,
-    the simulated user's trigger and hand closing), scored by `TrialScorer`; with
-    `ground_truth`, on the simulation's true masks instead of `segmenter`'s."""
-    from ..control.controller import Controller, ControllerOptions
-    from ..sim.backend import SimCamera, SimClock, SimProsthesis, SimulatedUserInput, SimWorld
-    from ..sim.env import EPISODE_SECONDS, GraspSim
-
-    if segmenter is None and not ground_truth:
-        raise HannesError("run_sim_trial needs a segmenter, or ground_truth=True")
-    sim = GraspSim(scenario, object_name, seed)
-    try:
-        scorer = TrialScorer(sim)
-        policy = VisualServoPolicy(
-            GroundTruthSegmenter(sim) if ground_truth else segmenter, config, scorer
-        )
-        world = SimWorld(sim)
-        success_at: list[float] = []
-
-        def should_end() -> str | None:
-            if sim.status.sim_invalid:
-                return "sim_invalid"
-            if sim.status.success and not success_at:
-                success_at.append(sim.time)
-            if success_at and sim.time - success_at[0] >= TAIL_AFTER_SUCCESS_S:
-                return "success"
-            if sim.user.lifting and sim.time - sim.user.lift_started > LIFT_OBSERVED_S:
-                return "lifted without the object"
-            return None
-
-        prosthesis = SimProsthesis(world)
-        controller = Controller(
-            policy,
-            prosthesis,
-            SimCamera(world),
-            SimClock(world),
-            ControllerOptions(episode_s=EPISODE_SECONDS),
-            user=SimulatedUserInput(world, closes_hand=True),
-            should_end=should_end,
-        )
-        with prosthesis:
-            outcome = controller.run_trial()
-        return {**policy.trial_report(sim), "end": outcome.end}
-    finally:
-        sim.close()

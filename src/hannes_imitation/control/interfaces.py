@@ -62,6 +62,12 @@ class ActionChunk:
     actions: np.ndarray  # (n, 3) device units
     start_time: float
 
+    @classmethod
+    def held(cls, action: np.ndarray, start_time: float, ticks: int = 4) -> ActionChunk:
+        """One action, still valid for a few ticks: a policy that replans every tick gives
+        this, so its action is not dropped as stale when inference ends after the tick."""
+        return cls(np.repeat(np.asarray(action, dtype=float)[None], ticks, axis=0), start_time)
+
     def __post_init__(self) -> None:
         if self.actions.ndim != 2 or self.actions.shape[1] != len(DOFS) or not len(self.actions):
             raise ValueError(f"an action chunk is (n, {len(DOFS)}), got {self.actions.shape}")

@@ -69,4 +69,4 @@ class ReplayPolicy:
         if self.start is None:
             self.start = observation.time
         k = round((observation.time - self.start) / CONTROL_PERIOD_S)
-        return ActionChunk(self.actions[min(k, len(self.actions) - 1)][None], observation.time)
+        return ActionChunk(self.actions[min(k, len(self.actions) - 1) :][:4], observation.time)

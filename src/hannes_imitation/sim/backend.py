@@ -127,7 +127,7 @@ class ExpertPolicy:
         self.expert = ScriptedExpert(self.sim, np.random.default_rng(self.seed + 1))
 
     def predict(self, observation: PolicyObservation) -> ActionChunk:
-        return ActionChunk(self.expert.act(self.sim)[None], observation.time)
+        return ActionChunk.held(self.expert.act(self.sim), observation.time)
 
 
 def sim_device(
@@ -228,4 +228,4 @@ class NaivePolicy:
     def predict(self, observation: PolicyObservation) -> ActionChunk:
         if self.wrist is None:
             self.wrist = observation.encoders[-1].copy()
-        return ActionChunk(np.array([[self.wrist[0], self.wrist[1], 0.0]]), observation.time)
+        return ActionChunk.held(np.array([self.wrist[0], self.wrist[1], 0.0]), observation.time)
