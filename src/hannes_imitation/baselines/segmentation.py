@@ -22,9 +22,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
-import shutil
-import subprocess
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -36,6 +33,7 @@ import numpy as np
 from .. import __version__
 from ..device import CAMERA, WRIST_FE, WRIST_PS_RANGE_DEG, wrist_fe_deg, wrist_fe_units
 from ..errors import HannesError
+from ..provenance import git_commit, write_folder
 from ..tasks import UNSEEN_OBJECTS
 
 #: Pixel classes, in output-channel order.
@@ -505,30 +503,10 @@ def plot_predictions(segmenter: Segmenter, images, labels, path: str | Path) -> 
 
 
 # -- checkpoints -------------------------------------------------------------------------------
-def _git_commit() -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    commit = out.stdout.strip()
-    return commit if out.returncode == 0 and commit else None
-
-
 def save_segmenter(model, config: SegmenterConfig, path: str | Path, extra: dict | None = None):
     """Write (or replace) a checkpoint folder atomically: weights and one JSON file."""
     from safetensors.torch import save_model
 
-    path = Path(path)
-    staging = path.with_name(f".{path.name}.writing-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    save_model(model, str(staging / WEIGHTS_FILE))
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -540,19 +518,16 @@ def save_segmenter(model, config: SegmenterConfig, path: str | Path, extra: dict
             "pipeline": "the palm camera's policy frame (frames.to_policy_frame)",
         },
         "code_version": __version__,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "extra": extra or {},
     }
-    (staging / META_FILE).write_text(json.dumps(meta, indent=2))
-    for name in (HISTORY_FILE, PREVIEW_FILE):  # keep what a previous run left beside it
-        if (path / name).is_file():
-            shutil.copy2(path / name, staging / name)
-    old = path.with_name(f".{path.name}.old-{os.getpid()}")
-    if path.exists():
-        path.rename(old)
-    staging.rename(path)
-    shutil.rmtree(old, ignore_errors=True)
-    return path
+
+    def fill(folder: Path) -> None:
+        save_model(model, str(folder / WEIGHTS_FILE))
+        (folder / META_FILE).write_text(json.dumps(meta, indent=2))
+
+    # keep the history and preview a previous run left beside the weights
+    return write_folder(path, fill, keep=(HISTORY_FILE, PREVIEW_FILE))
 
 
 def load_segmenter(path: str | Path, device: str = "cpu") -> Segmenter:

@@ -9,9 +9,6 @@ another tool) are refused: their actions would be in the wrong units.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +18,7 @@ from safetensors.torch import load_model, save_model
 from .. import __version__
 from ..device import CAMERA, DOFS, ENCODED_DOFS
 from ..errors import HannesError
+from ..provenance import git_commit, write_folder
 from .config import PolicyConfig
 from .diffusion import DiffusionPolicy
 from .normalizer import PolicyNormalizer
@@ -29,21 +27,6 @@ WEIGHTS_FILE = "model.safetensors"
 META_FILE = "policy.json"
 FORMAT = "hannes-imitation-policy"
 FORMAT_VERSION = 1
-
-
-def _git_commit() -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    commit = out.stdout.strip()
-    return commit if out.returncode == 0 and commit else None
 
 
 def policy_metadata(
@@ -73,7 +56,7 @@ def policy_metadata(
         },
         "dataset_fingerprint": dataset_fingerprint,
         "code_version": __version__,
-        "git_commit": _git_commit(),
+        "git_commit": git_commit(),
         "extra": extra or {},
     }
 
@@ -85,19 +68,13 @@ def save_policy(
     extra: dict | None = None,
 ) -> Path:
     """Write (or replace) a checkpoint folder; readers see the old or the new one, whole."""
-    path = Path(path)
-    staging = path.with_name(f".{path.name}.writing-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    save_model(policy, str(staging / WEIGHTS_FILE))
     meta = policy_metadata(policy, dataset_fingerprint, extra)
-    (staging / META_FILE).write_text(json.dumps(meta, indent=2))
-    old = path.with_name(f".{path.name}.old-{os.getpid()}")
-    if path.exists():
-        path.rename(old)
-    staging.rename(path)
-    shutil.rmtree(old, ignore_errors=True)
-    return path
+
+    def fill(folder: Path) -> None:
+        save_model(policy, str(folder / WEIGHTS_FILE))
+        (folder / META_FILE).write_text(json.dumps(meta, indent=2))
+
+    return write_folder(path, fill)
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
