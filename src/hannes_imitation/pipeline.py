@@ -68,8 +68,11 @@ class Stages:
         print(f"[{name}] ...")
         start = time.perf_counter()
         work()
+        path = self.out / "timings.json"
+        if path.exists():  # another process may have run stages of this folder meanwhile
+            self.timings = {**json.loads(path.read_text()), **self.timings}
         self.timings[name] = round(time.perf_counter() - start, 1)
-        (self.out / "timings.json").write_text(json.dumps(self.timings, indent=2))
+        path.write_text(json.dumps(self.timings, indent=2))
         print(f"[{name}] done in {self.timings[name]:.0f} s")
 
 
