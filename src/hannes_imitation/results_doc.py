@@ -60,7 +60,8 @@ def _paper_rate(table: dict, column: int) -> str:
     return f"{100 * sum(values) / (10 * len(values)):.1f} %"
 
 
-def _object_table(report: dict | None, paper: dict, title: str) -> list[str]:
+def _object_table(out: Path, name: str, paper: dict, title: str, images: Path) -> list[str]:
+    report = _load(out, name)
     if report is None:
         return [f"### {title}", "", "(not run)", ""]
     cells = report["table"]["cells"]
@@ -85,6 +86,10 @@ def _object_table(report: dict | None, paper: dict, title: str) -> list[str]:
         f"trials left out as sim_invalid: {report['table']['sim_invalid']}.",
         "",
     ]
+    heatmap = out / name / "success_heatmap.png"
+    if heatmap.exists():
+        shutil.copy(heatmap, images / f"results_{name}.png")
+        lines += [f"![{name}](images/results_{name}.png)", ""]
     return lines
 
 
@@ -118,9 +123,67 @@ def _validation(out: Path, docs_images: Path) -> list[str]:
     return lines
 
 
-def _comparison(out: Path) -> list[str]:
+def plot_comparison(out: Path, path: Path) -> Path | None:
+    """Table IV as bars: success per scenario, simulation (with 95 % intervals) beside the
+    paper's numbers, for the Diffusion Policy and the visual servo on the unseen objects."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    series = []
+    for name, label, paper, colour in (
+        ("policy_unseen", "Diffusion Policy", PAPER_TABLE_IV["policy"], "tab:red"),
+        ("visual_servo_unseen", "visual servo", PAPER_TABLE_IV["visual_servo"], "tab:blue"),
+    ):
+        report = _load(out, name)
+        if report is not None:
+            series.append((label, report["table"]["scenarios"], paper, colour))
+    if not series:
+        return None
+    x = np.arange(len(SCENARIOS))
+    width = 0.8 / (2 * len(series))
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for k, (label, rates, paper, colour) in enumerate(series):
+        sim = np.array([rates[s]["rate"] or 0.0 for s in SCENARIOS])
+        lo = sim - np.array([rates[s]["ci95"][0] for s in SCENARIOS])
+        hi = np.array([rates[s]["ci95"][1] for s in SCENARIOS]) - sim
+        offset = (2 * k - len(series) + 0.5) * width
+        ax.bar(
+            x + offset,
+            sim,
+            width,
+            yerr=[lo, hi],
+            color=colour,
+            capsize=3,
+            label=f"{label} (simulation)",
+        )
+        ax.bar(
+            x + offset + width,
+            np.array(paper) / 100,
+            width,
+            color=colour,
+            alpha=0.35,
+            hatch="//",
+            label=f"{label} (paper, real hand)",
+        )
+    ax.set_xticks(x, SCENARIOS)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.set_title("Unseen objects: Diffusion Policy vs visual servo (Table IV)", fontsize=9)
+    ax.legend(fontsize=7, ncol=2, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return path
+
+
+def _comparison(out: Path, images: Path) -> list[str]:
     policy, servo = _load(out, "policy_unseen"), _load(out, "visual_servo_unseen")
-    lines = [
+    figure = plot_comparison(out, images / "results_table_iv.png")
+    lines = [f"![Table IV](images/{figure.name})", ""] if figure else []
+    lines += [
         "| method | " + " | ".join(SCENARIOS) + " |",
         "|---" * (1 + len(SCENARIOS)) + "|",
     ]
@@ -226,11 +289,11 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         *_validation(out, images),
         "## Closed loop",
         "",
-        *_object_table(_load(out, "policy_seen"), PAPER_TABLE_II, "Seen objects (Table II)"),
-        *_object_table(_load(out, "policy_unseen"), PAPER_TABLE_III, "Unseen objects (Table III)"),
+        *_object_table(out, "policy_seen", PAPER_TABLE_II, "Seen objects (Table II)", images),
+        *_object_table(out, "policy_unseen", PAPER_TABLE_III, "Unseen objects (Table III)", images),
         "### Diffusion Policy vs visual servo, unseen objects (Table IV)",
         "",
-        *_comparison(out),
+        *_comparison(out, images),
         "### The expert and a naive baseline (hand closes at grasp distance, no wrist motion)",
         "",
         *_baselines(out),
