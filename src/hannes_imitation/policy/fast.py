@@ -6,7 +6,10 @@ same chunk faster:
 - The denoising loop is one module (`FusedDenoiser`): the scheduler's per-step coefficients are
   precomputed from the diffusers scheduler, and so is the diffusion-step part of every FiLM
   layer (the step embedding depends on the step only), so a U-Net call is convolutions, norms
-  and Mish; the observation part of all FiLM layers is one matrix product per `predict`.
+  and Mish; the observation part of all FiLM layers is one matrix product per `predict`. At
+  batch 1 the loop is ~100 tiny operations per step, bound by per-operation overhead, so on a
+  CPU it runs by default in C++ (`NativeDenoiser`, compiled once with the system's g++), else
+  in ONNX Runtime, else in torch.
 - The noise is drawn up front in the order diffusers' sampler draws it (the initial chunk, then
   one tensor per DDPM step with t > 0), so for the same generator the actions equal the eager
   ones: `draw_noise` + `sample(noise=...)` is exactly `DiffusionPolicy.sample`.
@@ -17,14 +20,14 @@ same chunk faster:
 - On a GPU the encoder and the loop are replayed as CUDA graphs (unverified here: written and
   reviewed, not run; nothing in the tests needs a GPU).
 
-The denoiser can also run in ONNX Runtime (`onnx_export.OnnxPolicy`), which has less overhead per
-tiny operation than eager PyTorch.
+The whole policy also exports to ONNX (`onnx_export`: `hannes export`, `OnnxPolicy`).
 """
 
 from __future__ import annotations
 
 import copy
 import math
+import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
@@ -913,6 +916,7 @@ class FeatureCachingPolicy:
             raise HannesError("cache_frames must be >= 1")
         self.cache_frames = cache_frames
         self._cache: OrderedDict[Hashable, torch.Tensor] = OrderedDict()
+        self._lock = threading.Lock()  # observe() and predict() may run in different threads
 
     def encode(self, frames) -> torch.Tensor:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -923,21 +927,24 @@ class FeatureCachingPolicy:
     def observe(self, frame, key: Hashable) -> torch.Tensor:
         """Encode one arriving frame and keep its features under `key` (e.g. its timestamp);
         a key seen before is not encoded again."""
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
         features = self.encode(frame)[0]
         self._remember(key, features)
         return features
 
     def _remember(self, key: Hashable, features: torch.Tensor) -> None:
-        self._cache[key] = features
-        self._cache.move_to_end(key)
-        while len(self._cache) > self.cache_frames:
-            self._cache.popitem(last=False)
+        with self._lock:
+            self._cache[key] = features
+            self._cache.move_to_end(key)
+            while len(self._cache) > self.cache_frames:
+                self._cache.popitem(last=False)
 
     def clear_cache(self) -> None:
-        self._cache.clear()
+        with self._lock:
+            self._cache.clear()
 
     def features(self, images, frame_keys: Sequence[Hashable] | None = None) -> torch.Tensor:
         """(B, To, 512) features of an observation. With `frame_keys` (batch 1, one key per
@@ -949,14 +956,19 @@ class FeatureCachingPolicy:
             return self.encode(frames.flatten(0, 1)).reshape(b, to, FEATURE_DIM)
         if b != 1 or len(frame_keys) != to:
             raise HannesError(f"frame_keys needs batch 1 and one key per frame ({to})")
-        missing = [i for i, k in enumerate(frame_keys) if k not in self._cache]
+        with self._lock:
+            known = {k: self._cache[k] for k in frame_keys if k in self._cache}
+        missing = [i for i, k in enumerate(frame_keys) if k not in known]
         if missing:
             new = self.encode(frames[0, missing])
             for i, f in zip(missing, new, strict=True):
                 self._remember(frame_keys[i], f)
-        for k in frame_keys:
-            self._cache.move_to_end(k)
-        return torch.stack([self._cache[k] for k in frame_keys]).unsqueeze(0)
+                known[frame_keys[i]] = f
+        with self._lock:
+            for k in frame_keys:
+                if k in self._cache:
+                    self._cache.move_to_end(k)
+        return torch.stack([known[k] for k in frame_keys]).unsqueeze(0)
 
     def draw_noise(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """The noise `DiffusionPolicy.predict` would draw from `generator`, drawn up front."""
