@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .errors import HannesError
+from .sim.env import CLOSING_UNITS, WRIST_TOLERANCE_DEG
 
 DEFAULT_SEED = 1000
 BUILT_IN_POLICIES = ("expert", "replay", "naive")
@@ -153,8 +154,11 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         writer = TrialStore(job.trial_store).begin(label, name=name)
     panels: list[np.ndarray] = []
     success_at: list[float] = []
+    wrist_at_close: list[float] = []
 
     def on_tick(tick) -> None:
+        if not wrist_at_close and sim.hand_setpoint >= CLOSING_UNITS:
+            wrist_at_close.append(sim.approach_error_deg())
         if writer is not None:
             writer.add_tick(tick)
         if job.video:
@@ -190,6 +194,9 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         sim.close()
     summary = result.summary()
     extra = policy.trial_report(sim) if hasattr(policy, "trial_report") else {}
+    # how right the wrist was when the hand started closing, for every policy
+    error = wrist_at_close[0] if wrist_at_close else sim.approach_error_deg()
+    extra.update(wrist_error_deg=error, wrist_right=error <= WRIST_TOLERANCE_DEG)
     if writer is not None:
         writer.close({**summary, "success": sim.status.success, **extra}, result.intervention_log)
     if job.video and panels:
@@ -227,6 +234,10 @@ def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
         "scenarios": {s: count([t for t in valid if t.scenario == s]) for s in scenarios},
         "overall": count(valid),
         "sim_invalid": len(outcomes) - len(valid),
+        # palm within WRIST_TOLERANCE_DEG of the plan's approach when the hand starts closing
+        "wrist": {
+            s: count([t for t in valid if t.scenario == s], "wrist_right") for s in scenarios
+        },
         # the paper's criterion for the visual servo (tracking + final wrist), where scored
         "criterion": {
             s: count([t for t in scored if t.scenario == s], "success") for s in scenarios
@@ -279,6 +290,11 @@ def write_markdown(report: dict, path: Path) -> None:
     lines.append(
         "| **rate** | " + " | ".join(_pct(table["scenarios"][s]) for s in scenarios) + " |"
     )
+    lines += [
+        f"| wrist right when closing (palm within {WRIST_TOLERANCE_DEG:.0f}° of the plan) | "
+        + " | ".join(_pct(table["wrist"][s]) for s in scenarios)
+        + " |"
+    ]
     if table.get("criterion"):
         lines += [
             "| paper's criterion (tracking + final wrist) | "

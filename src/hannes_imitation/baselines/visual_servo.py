@@ -53,6 +53,7 @@ from ..device import (
     wrist_fe_units,
 )
 from ..errors import HannesError
+from ..sim.env import CLOSING_UNITS, WRIST_TOLERANCE_DEG
 from .segmentation import BACKGROUND, KIND_CLASS, SIDE, TOP
 
 TRACK, ROTATE, HOLD = "track", "rotate", "hold"
@@ -414,8 +415,6 @@ class GroundTruthSegmenter:
 #: The paper's criterion for this method (Sec. IV-D), made measurable in the simulation.
 TRACKED_CORRECT_PRECISION = 0.5  # a tracked segment is the object if half its pixels are
 TRACKING_SHARE = 0.8  # tracking is correct if this share of the tracked frames is the object
-WRIST_TOLERANCE_DEG = 20.0  # the final palm normal within this of the planned approach
-CLOSING_UNITS = 5.0  # a hand set-point this far from open: the user is closing (not noise)
 
 
 @dataclass
@@ -462,13 +461,11 @@ class TrialScorer:
 
     def _wrist_state(self, policy: VisualServoPolicy) -> dict:
         sim = self.sim
-        normal = sim.data.xmat[sim.model.body("palm").id].reshape(3, 3)[:, 1]
-        cosine = float(np.clip(normal @ sim.plan.approach, -1.0, 1.0))
         return {
             "time": float(sim.time),
             "ps_deg": float(np.degrees(sim.ps_angle)),
             "fe_units": float(sim.fe_units()),
-            "normal_error_deg": float(np.degrees(np.arccos(cosine))),
+            "normal_error_deg": sim.approach_error_deg(),
             "decision": policy.decision,
         }
 

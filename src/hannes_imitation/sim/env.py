@@ -42,6 +42,10 @@ PHYSICS_STEPS_PER_TICK = round(CONTROL_PERIOD_S / 0.001)
 EPISODE_SECONDS = 10.0
 LIFT_SUCCESS_M = 0.05  # lifted at least this much above where it started...
 HOLD_SUCCESS_S = 0.5  # ...for at least this long
+# The wrist is judged right when, as the hand starts closing (its set-point this far from open),
+# the palm's normal is within this angle of the grasp plan's approach direction.
+CLOSING_UNITS = 5.0
+WRIST_TOLERANCE_DEG = 20.0
 MAX_PENETRATION_M = 0.005  # deeper contacts mean the physics went wrong
 MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics went wrong
 RESTING_SPEED = 0.5  # m/s: below this a deep contact with a support is a solver error
@@ -165,6 +169,12 @@ class GraspSim:
     @property
     def palm_centre(self) -> np.ndarray:
         return self.data.xpos[self._palm].copy()
+
+    def approach_error_deg(self) -> float:
+        """Angle between the palm's normal and the grasp plan's approach direction (privileged:
+        how right the wrist is, whatever moved it)."""
+        normal = self.data.xmat[self._palm].reshape(3, 3)[:, 1]
+        return float(np.degrees(np.arccos(np.clip(normal @ self.plan.approach, -1.0, 1.0))))
 
     def hand_units(self) -> float:
         return float(self.data.ten_length[0] / TENDON_CLOSED * HAND.span)
