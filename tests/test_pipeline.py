@@ -39,6 +39,7 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
         "Unseen objects (Table III)",
         "Table IV",
         "naive baseline",
+        "wrist right",
         "Time per step",
     ):
         assert heading in text

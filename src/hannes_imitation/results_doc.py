@@ -79,6 +79,11 @@ def _object_table(out: Path, name: str, paper: dict, title: str, images: Path) -
         for j, s in enumerate(SCENARIOS)
     ]
     lines.append("| **rate** | " + " | ".join(rates) + " |")
+    wrist = report["table"].get("wrist")
+    if wrist:
+        lines.append(
+            "| wrist right when closing | " + " | ".join(_pct(wrist[s]) for s in SCENARIOS) + " |"
+        )
     overall = report["table"]["overall"]
     lines += [
         "",
@@ -209,21 +214,35 @@ def _comparison(out: Path, images: Path) -> list[str]:
     return [*lines, ""]
 
 
-def _baselines(out: Path) -> list[str]:
+EVALUATIONS = (
+    ("policy_seen", "Diffusion Policy", "seen"),
+    ("policy_unseen", "Diffusion Policy", "unseen"),
+    ("visual_servo_unseen", "visual servo", "unseen"),
+    ("expert_seen", "expert", "seen"),
+    ("expert_unseen", "expert", "unseen"),
+    ("naive_seen", "naive (no wrist motion)", "seen"),
+    ("naive_unseen", "naive (no wrist motion)", "unseen"),
+)
+
+
+def _all_policies(out: Path) -> list[str]:
+    """Lift success and wrist correctness for every evaluation: the lift alone does not show
+    how much the wrist control matters when the hand can close on an object anyway."""
     lines = [
-        "| policy | objects | " + " | ".join(SCENARIOS) + " | overall |",
+        "| policy | objects | "
+        + " | ".join(f"{s}: lifted / wrist right" for s in SCENARIOS)
+        + " | overall lifted |",
         "|---" * (3 + len(SCENARIOS)) + "|",
     ]
-    for name in ("expert_seen", "expert_unseen", "naive_seen", "naive_unseen"):
+    for name, who, objects in EVALUATIONS:
         report = _load(out, name)
         if report is None:
             continue
-        who, objects = name.split("_")
-        cells = [_pct(report["table"]["scenarios"].get(s)) for s in SCENARIOS]
+        table = report["table"]
+        wrist = table.get("wrist") or {}
+        cells = [f"{_pct(table['scenarios'].get(s))} / {_pct(wrist.get(s))}" for s in SCENARIOS]
         lines.append(
-            f"| {who} | {objects} | "
-            + " | ".join(cells)
-            + f" | {_pct(report['table']['overall'])} |"
+            f"| {who} | {objects} | " + " | ".join(cells) + f" | {_pct(table['overall'])} |"
         )
     return [*lines, ""]
 
@@ -294,9 +313,13 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         "### Diffusion Policy vs visual servo, unseen objects (Table IV)",
         "",
         *_comparison(out, images),
-        "### The expert and a naive baseline (hand closes at grasp distance, no wrist motion)",
+        "### Every policy: lifted, and wrist right when the hand started closing",
         "",
-        *_baselines(out),
+        "The naive baseline moves no wrist joint; the simulated user closes the hand at grasp "
+        "distance. *Wrist right*: the palm's normal within 20° of the grasp plan's approach when "
+        "the hand starts closing.",
+        "",
+        *_all_policies(out),
         "### Targets",
         "",
         *_targets(out),
