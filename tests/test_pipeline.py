@@ -15,6 +15,7 @@ TINY = Plan(
     demos_per_object=3,
     overrides=("image_shape=[32, 32]", "epochs=1", "batch_size=16", "num_workers=0"),
     trials=1,
+    seen_trials=1,
     baseline_trials=1,
     visual_servo=False,
     workers=1,

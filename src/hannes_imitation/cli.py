@@ -94,13 +94,14 @@ def _cmd_reproduce(args) -> int:
         Plan(),
         overrides=tuple(args.set or ()),
         trials=args.trials,
+        seen_trials=args.seen_trials or args.trials,
         baseline_trials=args.baseline_trials,
         demos_per_object=args.demos_per_object,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
         latency=parse_latency(args.latency),
     )
-    if min(plan.trials, plan.baseline_trials, plan.demos_per_object) < 1:
+    if min(plan.trials, plan.seen_trials, plan.baseline_trials, plan.demos_per_object) < 1:
         raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
     run_pipeline(plan, args.out)
     print(f"wrote {write_results(args.out, args.docs, machine())}")
@@ -128,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--set", action="append", metavar="KEY=VALUE", help="training config")
     reproduce.add_argument("--demos-per-object", type=int, default=10)
     reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
+    reproduce.add_argument(
+        "--seen-trials", type=int, default=None, help="on the seen objects (default: --trials)"
+    )
     reproduce.add_argument("--baseline-trials", type=int, default=10, help="expert/naive trials")
     reproduce.add_argument("--workers", type=int, default=2)
     reproduce.add_argument("--latency", default=None, help="none, measured or seconds")

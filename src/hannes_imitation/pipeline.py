@@ -30,7 +30,8 @@ class Plan:
     demos_per_object: int = 10
     preset: str = "cpu-small"
     overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
-    trials: int = 10  # closed-loop trials per object and scenario for the policy
+    trials: int = 10  # closed-loop trials per object and scenario for the policies (unseen)
+    seen_trials: int = 10  # ... on the seen objects
     baseline_trials: int = 10  # ... for the expert and the naive baseline
     visual_servo: bool = True
     seed: int = 0
@@ -44,6 +45,7 @@ DEMO_PLAN = Plan(
     demos_per_object=4,
     overrides=("epochs=12",),
     trials=2,
+    seen_trials=2,
     baseline_trials=2,
     visual_servo=False,
 )
@@ -123,7 +125,7 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
         lambda: validate(checkpoint, store, out / "validate"),
     )
     evaluations = {
-        "policy_seen": (str(checkpoint), plan.objects, plan.trials),
+        "policy_seen": (str(checkpoint), plan.objects, plan.seen_trials),
         "policy_unseen": (str(checkpoint), plan.unseen, plan.trials),
         "expert_seen": ("expert", plan.objects, plan.baseline_trials),
         "expert_unseen": ("expert", plan.unseen, plan.baseline_trials),

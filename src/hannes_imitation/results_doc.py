@@ -298,8 +298,10 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         "",
         f"Dataset: simulated expert demonstrations, {len(plan['scenarios'])} scenarios x "
         f"{len(plan['objects'])} objects x {plan['demos_per_object']} (failed or sim_invalid "
-        f"expert trials left out). Closed loop: {plan['trials']} trials per object and scenario "
-        f"for the policies, {plan['baseline_trials']} for the expert and the naive baseline, on "
+        f"expert trials left out). Closed loop, trials per object and scenario: "
+        f"{plan.get('seen_trials', plan['trials'])} for the policy on the seen objects, "
+        f"{plan['trials']} for the policy and the visual servo on the unseen ones, "
+        f"{plan['baseline_trials']} for the expert and the naive baseline; on "
         "scenes not used for training; success = object lifted 5 cm and held 0.5 s within 10 s. "
         "Intervals are 95 % Wilson intervals. The paper's numbers are from the physical hand.",
         "",
