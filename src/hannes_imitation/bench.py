@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -27,6 +28,7 @@ from typing import Any
 from .errors import HannesError
 
 DEFAULT_RUNS = 200
+ROW_BUDGET_S = 30.0  # a slow path stops after this long (and at least 20 calls)
 EXPORT_FORMATS = ("onnx",)  # kept here so that the CLI needs no torch to list them
 
 
@@ -53,13 +55,20 @@ def time_calls(
     warmup: int = 5,
     before: Callable[[int], Any] | None = None,
     sync: Callable[[], Any] | None = None,
+    budget_s: float | None = None,
+    min_runs: int = 20,
 ):
     """Milliseconds of `fn(i)` for i in range(runs), after `warmup` untimed calls; `before(i)`
-    runs untimed ahead of each call, `sync()` (e.g. CUDA synchronize) inside the timing."""
+    runs untimed ahead of each call, `sync()` (e.g. CUDA synchronize) inside the timing. With
+    `budget_s`, timing stops once that much time is spent and `min_runs` calls are timed."""
     import numpy as np
 
     times = []
+    start = time.perf_counter()
     for i in range(-warmup, runs):
+        spent = time.perf_counter() - start
+        if budget_s is not None and len(times) >= min_runs and spent > budget_s:
+            break
         if before is not None:
             before(i)
         if sync is not None:
@@ -210,7 +219,9 @@ def _latency(runner, frames, encoders, to, runs, newest, device, sync):
     def before(i):
         runner.observe(frames[i + 5], key=i + 5)
 
-    return time_calls(call, runs, before=before if newest else None, sync=sync)
+    return time_calls(
+        call, runs, before=before if newest else None, sync=sync, budget_s=ROW_BUDGET_S
+    )
 
 
 class _EagerRunner:
@@ -289,6 +300,7 @@ def run_bench(
                 "path": path.name,
                 "device": dev,
                 "frames_encoded": 1 if newest else to,
+                "runs": len(ms),
                 "median_ms": float(np.median(ms)),
                 "p99_ms": float(np.percentile(ms, 99)),
                 "hz": float(1000.0 / np.median(ms)),
@@ -386,18 +398,20 @@ def format_report(report: dict[str, Any]) -> str:
         + f"; torch {m['torch']}, onnxruntime {m['onnxruntime'] or '-'}; load average "
         f"{_fmt_load(m['load_average_before'])} before, {_fmt_load(m['load_average_after'])} after",
         "",
-        f"{'path':38} {'dev':4} {'frames':>6} {'median ms':>9} {'p99 ms':>8} {'Hz':>7} "
-        f"{'speed-up':>8} {'max dev':>9} {'% range':>8}",
+        f"{'path':38} {'dev':4} {'frames':>6} {'calls':>5} {'median ms':>9} {'p99 ms':>8} "
+        f"{'Hz':>7} {'speed-up':>8} {'max dev':>9} {'% range':>8}",
     ]
     for r in report["inference"]:
         lines.append(
-            f"{r['path']:38} {r['device']:4} {r['frames_encoded']:>6} {r['median_ms']:>9.2f} "
+            f"{r['path']:38} {r['device']:4} {r['frames_encoded']:>6} {r['runs']:>5} "
+            f"{r['median_ms']:>9.2f} "
             f"{r['p99_ms']:>8.2f} {r['hz']:>7.1f} {r['speedup_vs_eager']:>7.1f}x "
             f"{r['max_deviation_normalized']:>9.1e} {r['max_deviation_range_pct']:>8.3f}"
         )
     lines += [
         "",
-        "frames: frames encoded in the call (1: the previous one was observed when it arrived).",
+        "frames: frames encoded in the call (1: the previous one was observed when it arrived);"
+        f" calls: timed calls (a path stops after {ROW_BUDGET_S:.0f} s).",
         "speed-up: over the eager path on the same device in this run; max dev: largest "
         "|action - eager action| for the same noise, normalized units and % of the DoF's range.",
     ]
@@ -421,7 +435,8 @@ def _cmd_bench(args) -> int:
     require_policy_extra("bench")
     if args.threads < 1 or args.runs < 1 or args.train_steps < 0:
         raise HannesError("--threads and --runs must be >= 1, --train-steps >= 0")
-    log = (lambda line: None) if args.json else print
+    # with --json, stdout holds the JSON only and progress goes to stderr
+    log = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else print
     report = run_bench(args.checkpoint, args.threads, args.runs, args.train_steps, log=log)
     if args.json:
         print(json.dumps(report, indent=2))
