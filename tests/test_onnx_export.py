@@ -37,8 +37,17 @@ def gap(policy, a, b) -> float:
     return float((norm(a) - norm(b)).abs().max())
 
 
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """These tests check results; two torch threads crawl on a loaded 2-core machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory):
+def exported(tmp_path_factory, one_thread):
     """A checkpoint and its export, written by `hannes export`."""
     root = tmp_path_factory.mktemp("onnx")
     policy = random_policy(TINY, seed=2)
