@@ -190,7 +190,6 @@ class FusedDenoiser(nn.Module):
         linears = [b.cond_encoder[1] for b in blocks]
         step_dim = unet.step_encoder[-1].out_features
         self.sizes = [lin.out_features for lin in linears]  # per block: (scale, bias) or bias
-        self.scaled = [b.predict_scale for b in blocks]
         with torch.no_grad():
             weight = torch.cat([lin.weight[:, step_dim:] for lin in linears])
             steps = torch.tensor(plan.timesteps, device=weight.device)
