@@ -152,8 +152,9 @@ def plot_comparison(out: Path, path: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(7, 3.2))
     for k, (label, rates, paper, colour) in enumerate(series):
         sim = np.array([rates[s]["rate"] or 0.0 for s in SCENARIOS])
-        lo = sim - np.array([rates[s]["ci95"][0] for s in SCENARIOS])
-        hi = np.array([rates[s]["ci95"][1] for s in SCENARIOS]) - sim
+        # (rounding can put a Wilson bound a hair inside a 0 % or 100 % rate)
+        lo = np.clip(sim - np.array([rates[s]["ci95"][0] for s in SCENARIOS]), 0, None)
+        hi = np.clip(np.array([rates[s]["ci95"][1] for s in SCENARIOS]) - sim, 0, None)
         offset = (2 * k - len(series) + 0.5) * width
         ax.bar(
             x + offset,
