@@ -82,7 +82,9 @@ def _object_table(out: Path, name: str, paper: dict, title: str, images: Path) -
     wrist = report["table"].get("wrist")
     if wrist:
         lines.append(
-            "| wrist right when closing | " + " | ".join(_pct(wrist[s]) for s in SCENARIOS) + " |"
+            "| wrist right when closing | "
+            + " | ".join(_pct(wrist.get(s)) for s in SCENARIOS)
+            + " |"
         )
     overall = report["table"]["overall"]
     lines += [
@@ -151,6 +153,8 @@ def plot_comparison(out: Path, path: Path) -> Path | None:
     width = 0.8 / (2 * len(series))
     fig, ax = plt.subplots(figsize=(7, 3.2))
     for k, (label, rates, paper, colour) in enumerate(series):
+        empty = {"rate": 0.0, "ci95": [0.0, 0.0]}
+        rates = {s: rates.get(s) or empty for s in SCENARIOS}  # a scenario the plan left out
         sim = np.array([rates[s]["rate"] or 0.0 for s in SCENARIOS])
         # (rounding can put a Wilson bound a hair inside a 0 % or 100 % rate)
         lo = np.clip(sim - np.array([rates[s]["ci95"][0] for s in SCENARIOS]), 0, None)
@@ -260,9 +264,9 @@ def _targets(out: Path) -> list[str]:
             f"- {name}: {100 * rate:.0f} % against a target of {100 * target:.0f} %: {verdict}."
         )
     policy, servo = _load(out, "policy_unseen"), _load(out, "visual_servo_unseen")
-    if policy and servo:
-        p = policy["table"]["scenarios"]["handover"]["rate"] or 0.0
-        v = servo["table"]["scenarios"]["handover"]["rate"] or 0.0
+    handover = [r and r["table"]["scenarios"].get("handover") for r in (policy, servo)]
+    if all(handover):
+        p, v = (h["rate"] or 0.0 for h in handover)
         ahead = "ahead of" if p > v else "not ahead of"
         lines.append(
             f"- handover, unseen objects: the policy ({100 * p:.0f} %) is {ahead} the visual "
