@@ -405,7 +405,8 @@ struct Reader {
   const float* take(long n) { const float* q = p; p += n; return q; }
 };
 
-// y[to][co] = b[co] + sum_{ci,k} x[to * stride + k - pad][ci] * w[(ci * K + k) * co_n + co]
+// y[to][co] = b[co] + sum_{ci,k} x[to * stride + k - pad][ci] * w[(ci * K + k) * co_n + co].
+// At batch 1 the loop is bound by streaming the U-Net's 3.9 MB of weights, not by arithmetic.
 void conv(const float* __restrict__ x, int t_in, int ci_n, const float* __restrict__ w,
           const float* __restrict__ b, int co_n, int K, int stride, int pad, float* __restrict__ y,
           int t_out) {
@@ -455,14 +456,21 @@ inline float mish(float v) {
   return v * n / (n + 2.f);
 }
 
-// GroupNorm (biased variance, eps 1e-5, affine), then Mish, in place on h[T][C].
-void group_norm_mish(float* h, int T, int C, int G, const float* gamma, const float* beta) {
+// GroupNorm (biased variance, eps 1e-5, affine), then Mish, in place on h[T][C]: statistics
+// per channel, then per group (two passes, double), then one vectorizable pass per row.
+void group_norm_mish(float* __restrict__ h, int T, int C, int G, const float* __restrict__ gamma,
+                     const float* __restrict__ beta) {
+  constexpr int CMAX = 1024;
+  float scale[CMAX], shift[CMAX];
+  double mean_c[CMAX];
   const int cg = C / G;
   const double n = (double)T * cg;
+  for (int c = 0; c < C; ++c) mean_c[c] = 0.0;
+  for (int t = 0; t < T; ++t)
+    for (int c = 0; c < C; ++c) mean_c[c] += h[(long)t * C + c];
   for (int g = 0; g < G; ++g) {
     double sum = 0.0;
-    for (int t = 0; t < T; ++t)
-      for (int c = g * cg; c < (g + 1) * cg; ++c) sum += h[(long)t * C + c];
+    for (int c = g * cg; c < (g + 1) * cg; ++c) sum += mean_c[c];
     const double mean = sum / n;
     double sq = 0.0;
     for (int t = 0; t < T; ++t)
@@ -470,13 +478,15 @@ void group_norm_mish(float* h, int T, int C, int G, const float* gamma, const fl
         const double d = h[(long)t * C + c] - mean;
         sq += d * d;
       }
-    const float rstd = (float)(1.0 / std::sqrt(sq / n + 1e-5));
-    const float m = (float)mean;
-    for (int t = 0; t < T; ++t)
-      for (int c = g * cg; c < (g + 1) * cg; ++c) {
-        float& v = h[(long)t * C + c];
-        v = mish((v - m) * rstd * gamma[c] + beta[c]);
-      }
+    const double rstd = 1.0 / std::sqrt(sq / n + 1e-5);
+    for (int c = g * cg; c < (g + 1) * cg; ++c) {
+      scale[c] = (float)(rstd * gamma[c]);
+      shift[c] = (float)(beta[c] - mean * rstd * gamma[c]);
+    }
+  }
+  for (int t = 0; t < T; ++t) {
+    float* __restrict__ row = h + (long)t * C;
+    for (int c = 0; c < C; ++c) row[c] = mish(row[c] * scale[c] + shift[c]);
   }
 }
 
@@ -586,7 +596,8 @@ long unet(Net& n, const float* sample, const float* film, float* eps) {
 
 // coef: steps x 6 = (x0_x, x0_m, prev_x0, prev_x, prev_m, noise_std); clip < 0: no clipping.
 // noise: draws x batch x horizon x input_dim; out: batch x horizon x input_dim.
-// Returns 0, 1 when the noise has too few draws, 2 when `weights` is not n_weights long.
+// Returns 0; 1 when the noise has too few draws; 2 when `weights` is not n_weights long; 3 when
+// a level has more than 1024 channels.
 extern "C" int hannes_denoise(const float* weights, long n_weights, const int* dims, int levels,
                               int input_dim,
                               int horizon, int kernel, int groups, int scaled, int steps,
@@ -603,7 +614,10 @@ extern "C" int hannes_denoise(const float* weights, long n_weights, const int* d
   n.G = groups;
   n.scaled = scaled;
   int cmax = input_dim;
-  for (int l = 0; l < levels; ++l) cmax = dims[l] * 2 > cmax ? dims[l] * 2 : cmax;
+  for (int l = 0; l < levels; ++l) {
+    if (dims[l] > 1024) return 3;
+    cmax = dims[l] * 2 > cmax ? dims[l] * 2 : cmax;
+  }
   const long size = (long)horizon * cmax;
   n.a.assign(size, 0.f);
   n.b.assign(size, 0.f);
@@ -754,6 +768,8 @@ class NativeDenoiser:
         kernel = first.blocks[0][0].kernel_size[0]
         if len({m.num_groups for m in norms}) != 1 or any(c.bias is None for c in convs):
             raise HannesError("the native denoiser expects the policy's ConditionalUnet1D")
+        if max(lvl[0].out_channels for lvl in unet.down_modules) > 1024:
+            raise HannesError("the native denoiser supports at most 1024 channels per level")
         self.fn = fn
         self.fused = fused
         self.weights = _native_weights(unet)
@@ -810,7 +826,7 @@ class NativeDenoiser:
         if code == 1:
             raise HannesError(f"the noise has {draws} draws; this sampler needs more")
         if code != 0:
-            raise RuntimeError("native denoiser: the weights do not match the U-Net's layout")
+            raise RuntimeError(f"native denoiser: error {code} (weights or shapes do not match)")
         return out
 
 

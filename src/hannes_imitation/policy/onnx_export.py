@@ -251,6 +251,11 @@ def _session(path: Path, threads: int):
     options.inter_op_num_threads = 1
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.log_severity_level = 3
+    # ORT's pool threads spin between runs by default, stealing the cores torch's own threads
+    # (or the control loop) need: eager torch with 2 threads went from ~0.2 s to ~2 s per
+    # prediction in a process holding a spinning 2-thread session on the 2-core machine.
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    options.add_session_config_entry("session.inter_op.allow_spinning", "0")
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
