@@ -24,7 +24,6 @@ import numpy as np
 from tqdm import tqdm
 
 from .errors import HannesError
-from .sim.env import CLOSING_UNITS, WRIST_TOLERANCE_DEG
 
 DEFAULT_SEED = 1000
 BUILT_IN_POLICIES = ("expert", "replay", "naive")
@@ -133,7 +132,7 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     from .control.trial_store import TrialStore
     from .sim.backend import SimCamera, SimClock, SimProsthesis, SimulatedUserInput, SimWorld
     from .sim.collect import episode_seed
-    from .sim.env import EPISODE_SECONDS, GraspSim
+    from .sim.env import CLOSING_UNITS, EPISODE_SECONDS, WRIST_TOLERANCE_DEG, GraspSim
     from .sim.render import trial_panel, write_panels
 
     torch.set_num_threads(job.threads)
@@ -270,6 +269,8 @@ def _timing(outcomes: Sequence[TrialOutcome]) -> dict:
 
 
 def write_markdown(report: dict, path: Path) -> None:
+    from .sim.env import WRIST_TOLERANCE_DEG
+
     scenarios, objects = report["scenarios"], report["objects"]
     table = report["table"]
     lines = [

@@ -9,7 +9,6 @@ keys can come from a script or from the scripted expert playing the keyboard.
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,8 +21,6 @@ from .controller import Controller, ControllerOptions, Tick, UserInput
 from .interfaces import Camera, Clock, Prosthesis
 from .safety import PS_INDEX
 from .teleop import KeyEvent, Teleop
-
-log = logging.getLogger(__name__)
 
 
 class KeyboardUser(UserInput):
@@ -69,18 +66,17 @@ class ExpertKeys:
     releases that produce them (Enter starts each trial and stops it after success)."""
 
     def __init__(self, world, tail_s: float = 0.5):
-        from ..sim.expert import ScriptedExpert
-
         self.world, self.tail_s = world, tail_s
-        self._expert_cls = ScriptedExpert
         self._started = False
         self._expert = None
         self._held: str | None = None
         self._success_at: float | None = None
 
     def new_trial(self) -> None:
+        from ..sim.expert import ScriptedExpert
+
         sim = self.world.sim
-        self._expert = self._expert_cls(sim, np.random.default_rng(sim.seed + 1))
+        self._expert = ScriptedExpert(sim, np.random.default_rng(sim.seed + 1))
         self._started, self._held, self._success_at = False, None, None
         self._last = np.array([sim.hand_setpoint, sim.fe_setpoint, 0.0])
 
