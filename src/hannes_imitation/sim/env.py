@@ -32,6 +32,7 @@ from ..device import (
 )
 from ..errors import HannesError
 from ..frames import to_policy_frame
+from .camera_effects import CameraEffects, view_distance
 from .grasp import GraspPlan, plan_grasp
 from .hand import TENDON_CLOSED
 from .objects import ObjectSpec, get_object
@@ -51,6 +52,9 @@ MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics wen
 RESTING_SPEED = 0.5  # m/s: below this a deep contact with a support is a solver error
 ENCODER_NOISE_UNITS = 0.3
 USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
+# Without raw frames the palm camera renders at twice the policy size, not at the raw 640x480:
+# area-downsampled, it gives nearly the same policy frame in a fraction of the time.
+POLICY_RENDER_SIZE = (2 * CAMERA.policy_width, 2 * CAMERA.policy_height)
 
 
 @functools.cache
@@ -110,6 +114,7 @@ class GraspSim:
         self.user = SimulatedUser(self.plan, self.scene.object_pos, rng)
         self._noise = np.random.default_rng(seed + 7919)
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}  # by size, made on first use
+        self.camera_effects = CameraEffects(seed, CONTROL_PERIOD_S)
         self._ids()
         # The wrist starts away from the grasp pose, but not so far that the palm camera loses
         # the object: the policy has to see what it turns towards.
@@ -319,7 +324,12 @@ class GraspSim:
         encoders += self._noise.normal(0, ENCODER_NOISE_UNITS, 2)
         if not self.camera:
             return Observation(self.time, None, encoders)
-        raw = np.ascontiguousarray(self.render()[::-1, ::-1, ::-1])  # upside down, BGR: as real
+        size = (CAMERA.raw_width, CAMERA.raw_height) if self.raw_frames else POLICY_RENDER_SIZE
+        clean = self.render("palm_camera", *size)
+        camera = self.model.cam("palm_camera").id
+        distance = view_distance(self.model, self.data, camera, self._palm)
+        frame = self.camera_effects.apply(clean, distance, self.time)
+        raw = np.ascontiguousarray(frame[::-1, ::-1, ::-1])  # upside down, BGR: as real
         return Observation(
             self.time, to_policy_frame(raw), encoders, raw if self.raw_frames else None
         )

@@ -30,6 +30,8 @@ import numpy as np
 
 from ..errors import HannesError
 from ..tasks import SEEN_OBJECTS, UNSEEN_OBJECTS
+from .appearance import add_material, print_grain
+from .object_looks import add_visual_scan
 
 #: Contact parameters that hold objects in the hand (1 ms timestep, elliptic cones, impratio 10).
 CONDIM = 4
@@ -38,6 +40,7 @@ CONDIM = 4
 FRICTION = (1.0, 0.02, 0.001)
 SOLREF = (0.005, 1.0)
 GEOM_GROUP = 2  # visible by default; segmentation renders find an object by its geom names
+HIDDEN_GROUP = 3  # not rendered by default: collision geoms under a textured visual scan
 
 #: Primitive types and how many MuJoCo half-size numbers each takes.
 SIZE_COUNT = {"box": 3, "sphere": 1, "cylinder": 2, "capsule": 2, "ellipsoid": 3}
@@ -518,22 +521,47 @@ def add_object(
     quat=(1.0, 0.0, 0.0, 0.0),
     use_mesh: bool = False,
     spec: mujoco.MjSpec | None = None,
+    visual: bool = False,
 ) -> mujoco.MjsBody:
     """Add `obj` as a free body called `name` under `parent` (the world body: free joints need it).
 
     Geoms are named f"{name}/..." and carry the grasping contact parameters; the mass is shared
     among primitives by volume. The mesh option needs `spec` to register the mesh asset; MuJoCo
     collides meshes by their convex hull, so open shapes (cups, bowl) become closed with it.
+    `visual` (needs `spec`) gives the object its printed look: with a scan, the textured scan is
+    what renders and the collision geoms are hidden in HIDDEN_GROUP; without, a fine grain.
     """
     mesh_only = use_mesh or not obj.primitives
-    if mesh_only:  # check before touching the spec, so a refusal leaves it as it was
-        if spec is None:
-            raise ValueError("add_object(use_mesh=True) needs spec= to register the mesh asset")
+    if (mesh_only or visual) and spec is None:  # refuse before touching the spec
+        raise ValueError("add_object(use_mesh=True or visual=True) needs spec= for the assets")
+    if mesh_only:
         path = _mesh_file(obj)
         geom_pos, geom_quat, _ = _mesh_placement(path, obj.mesh_yaw)
+    scan = visual and obj.mesh is not None and Path(obj.mesh).is_file()
     body = parent.add_body(name=name, pos=list(pos), quat=list(quat))
     body.add_freejoint(name=f"{name}/free")
-    contact = {"condim": CONDIM, "friction": FRICTION, "solref": SOLREF, "group": GEOM_GROUP}
+    group = HIDDEN_GROUP if scan else GEOM_GROUP
+    contact = {"condim": CONDIM, "friction": FRICTION, "solref": SOLREF, "group": group}
+    if scan:
+        add_visual_scan(
+            spec,
+            body,
+            name=name,
+            object_name=obj.name,
+            rgba=obj.rgba,
+            path=obj.mesh,
+            placement=_mesh_placement(obj.mesh, obj.mesh_yaw),
+            half=obj.half_extents(use_mesh),
+            group=GEOM_GROUP,
+        )
+    elif visual:
+        contact["material"] = add_material(
+            spec,
+            f"{name}/grain",
+            print_grain(np.random.default_rng(0)),
+            repeat=(200, 200),
+            uniform=True,
+        )
     if mesh_only:
         mesh = spec.add_mesh(name=f"{name}/mesh", file=path)
         mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_CONVEX  # scans need not be watertight

@@ -19,6 +19,8 @@ import numpy as np
 
 from ..errors import HannesError
 from ..tasks import SCENARIOS
+from . import appearance
+from .appearance import add_material
 from .hand import prosthesis_xml
 from .objects import ObjectSpec, add_object
 
@@ -64,6 +66,8 @@ def _box(body, name, pos, size, rgba, material=None, collide=True):
 
 
 def _lighting(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
+    """A ceiling spot and a window-like fill, both with highlights, and little ambient light:
+    surfaces shade with their angle to the light, as in a room."""
     world = spec.worldbody
     intensity = rng.uniform(0.55, 0.9)
     world.add_light(
@@ -71,7 +75,9 @@ def _lighting(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
         pos=[rng.uniform(0.0, 0.6), rng.uniform(-0.6, 0.6), 2.6],
         dir=[0, 0, -1],
         diffuse=[intensity] * 3,
-        specular=[0.1] * 3,
+        specular=[0.35] * 3,
+        cutoff=60,
+        exponent=2,
         castshadow=False,
     )
     world.add_light(
@@ -79,51 +85,55 @@ def _lighting(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
         pos=[-0.6, 0.0, 1.8],
         dir=[1, 0, -0.6],
         diffuse=[0.35] * 3,
-        specular=[0.0] * 3,
+        specular=[0.1] * 3,
         castshadow=False,
+        type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
     )
-    spec.visual.headlight.ambient = [rng.uniform(0.25, 0.4)] * 3
-    spec.visual.headlight.diffuse = [0.2] * 3
+    spec.visual.headlight.ambient = [0.6 * rng.uniform(0.25, 0.4)] * 3
+    spec.visual.headlight.diffuse = [0.05] * 3  # the palm camera carries no lamp
+    spec.visual.headlight.specular = [0.0] * 3
 
 
 def _room(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
     world = spec.worldbody
     wall = [*(rng.uniform(0.75, 0.9) * np.array([1.0, 0.97, 0.9])), 1.0]
+    looks = np.random.default_rng(int(wall[0] * 1e9))  # no draws from the scene's generator
+    add_material(spec, "vinyl", appearance.vinyl(looks), repeat=[12, 12], specular=0.2)
+    add_material(spec, "paint", appearance.paint(looks, wall), repeat=[8, 8], specular=0.05)
     world.add_geom(
-        name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[3, 3, 0.1], rgba=[0.45, 0.45, 0.47, 1]
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[3, 3, 0.1],
+        rgba=[1, 1, 1, 1],
+        material="vinyl",
     )
-    _box(world, "back_wall", (1.6, 0, 1.5), (0.02, 2.5, 1.5), wall, collide=False)
-    _box(world, "side_wall", (0.5, 1.4, 1.5), (1.5, 0.02, 1.5), wall, collide=False)
+    white = (1, 1, 1, 1)
+    _box(world, "back_wall", (1.6, 0, 1.5), (0.02, 2.5, 1.5), white, "paint", collide=False)
+    _box(world, "side_wall", (0.5, 1.4, 1.5), (1.5, 0.02, 1.5), white, "paint", collide=False)
 
 
 def _table(spec: mujoco.MjSpec, rng: np.random.Generator) -> float:
     tint = rng.uniform(0.85, 1.15)
-    spec.add_texture(
-        name="wood",
-        type=mujoco.mjtTexture.mjTEXTURE_2D,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT,
-        width=256,
-        height=256,
-        rgb1=list(np.clip(np.array([0.55, 0.36, 0.2]) * tint, 0, 1)),
-        rgb2=[0.35, 0.22, 0.12],
-        mark=mujoco.mjtMark.mjMARK_RANDOM,
-        random=0.35,
-    )
-    spec.add_material(name="wood", texrepeat=[6, 2], textures=["", "wood"])
+    looks = np.random.default_rng(int(tint * 1e9))
+    add_material(spec, "wood", appearance.wood(looks, tint), repeat=[3, 1], specular=0.25)
     table = spec.worldbody.add_body(name="table", pos=[SITE_X + 0.05, 0, TABLE_HEIGHT / 2])
     _box(table, "table_top", (0, 0, 0), (0.4, 0.7, TABLE_HEIGHT / 2), (1, 1, 1, 1), "wood")
     return TABLE_HEIGHT
 
 
 def _shelf(spec: mujoco.MjSpec, rng: np.random.Generator) -> float:
-    white = (0.93, 0.93, 0.92, 1)
+    white = (1, 1, 1, 1)
+    add_material(spec, "laminate", appearance.laminate(np.random.default_rng(3)), specular=0.4)
     shelf = spec.worldbody.add_body(name="shelf", pos=[SITE_X + 0.12, 0, 0])
-    _box(shelf, "shelf_top", (0, 0, SHELF_HEIGHT - 0.015), (0.2, 0.45, 0.015), white)
-    _box(shelf, "shelf_back", (0.2, 0, SHELF_HEIGHT + 0.25), (0.015, 0.45, 0.25), white)
-    _box(shelf, "shelf_side_l", (0, 0.45, SHELF_HEIGHT / 2), (0.2, 0.015, SHELF_HEIGHT / 2), white)
-    _box(shelf, "shelf_side_r", (0, -0.45, SHELF_HEIGHT / 2), (0.2, 0.015, SHELF_HEIGHT / 2), white)
-    for i, z in enumerate((0.35, 0.7)):
-        _box(shelf, f"shelf_board{i}", (0, 0, z), (0.2, 0.45, 0.012), white)
+    for name, pos, size in (
+        ("shelf_top", (0, 0, SHELF_HEIGHT - 0.015), (0.2, 0.45, 0.015)),
+        ("shelf_back", (0.2, 0, SHELF_HEIGHT + 0.25), (0.015, 0.45, 0.25)),
+        ("shelf_side_l", (0, 0.45, SHELF_HEIGHT / 2), (0.2, 0.015, SHELF_HEIGHT / 2)),
+        ("shelf_side_r", (0, -0.45, SHELF_HEIGHT / 2), (0.2, 0.015, SHELF_HEIGHT / 2)),
+        ("shelf_board0", (0, 0, 0.35), (0.2, 0.45, 0.012)),
+        ("shelf_board1", (0, 0, 0.7), (0.2, 0.45, 0.012)),
+    ):
+        _box(shelf, name, pos, size, white, "laminate")
     return SHELF_HEIGHT
 
 
@@ -132,34 +142,48 @@ def _partner(spec: mujoco.MjSpec, rng: np.random.Generator, hand_pos: np.ndarray
     world = spec.worldbody
     shirt = [*rng.uniform(0.1, 0.8, 3), 1]
     skin = [*(np.array([0.87, 0.68, 0.55]) * rng.uniform(0.7, 1.05)), 1]
+    looks = np.random.default_rng(int(shirt[0] * 1e9))
+    add_material(spec, "skin", appearance.skin(looks, skin), repeat=[2, 2], specular=0.15)
+    add_material(spec, "shirt", appearance.fabric(looks, shirt), repeat=[4, 4], specular=0.02)
+    add_material(spec, "denim", appearance.fabric(looks, (0.2, 0.22, 0.35)), repeat=[4, 4])
+    white = (1, 1, 1, 1)
     body = world.add_body(name="partner", pos=[hand_pos[0] + 0.45, hand_pos[1] + 0.15, 0])
-    for name, kind, pos, size, rgba in (
-        ("torso", mujoco.mjtGeom.mjGEOM_CAPSULE, (0, 0, 1.2), (0.17, 0.28, 0), shirt),
-        ("head", mujoco.mjtGeom.mjGEOM_SPHERE, (0, 0, 1.68), (0.11, 0, 0), skin),
-        ("legs", mujoco.mjtGeom.mjGEOM_CAPSULE, (0, 0, 0.45), (0.13, 0.4, 0), (0.2, 0.2, 0.3, 1)),
+    for name, kind, pos, size, material in (
+        ("torso", mujoco.mjtGeom.mjGEOM_CAPSULE, (0, 0, 1.2), (0.17, 0.28, 0), "shirt"),
+        ("head", mujoco.mjtGeom.mjGEOM_SPHERE, (0, 0, 1.68), (0.11, 0, 0), "skin"),
+        ("legs", mujoco.mjtGeom.mjGEOM_CAPSULE, (0, 0, 0.45), (0.13, 0.4, 0), "denim"),
     ):
         geom = body.add_geom(
-            name=f"partner_{name}", type=kind, pos=list(pos), size=list(size), rgba=list(rgba)
+            name=f"partner_{name}",
+            type=kind,
+            pos=list(pos),
+            size=list(size),
+            rgba=list(white),
+            material=material,
         )
         geom.contype = geom.conaffinity = 0
     hand = world.add_body(
         name=PARTNER_HAND, pos=list(hand_pos - np.array([0, 0, 0.012])), mocap=True
     )
-    _box(hand, "partner_palm", (0.02, 0.0, 0.0), (0.05, 0.045, 0.012), skin, collide=False)
+    _box(hand, "partner_palm", (0.02, 0.0, 0.0), (0.05, 0.045, 0.012), white, "skin", False)
     arm = hand.add_geom(
         name="partner_forearm",
         type=mujoco.mjtGeom.mjGEOM_CAPSULE,
         fromto=[0.07, 0, 0, 0.38, 0.1, 0.05],
         size=[0.035, 0, 0],
-        rgba=skin,
+        rgba=white,
+        material="shirt",  # a sleeve
     )
     arm.contype = arm.conaffinity = 0
     clutter = world.add_body(name="clutter", pos=[1.35, 0, 0])
-    _box(clutter, "clutter_table", (0, 0, 0.4), (0.2, 0.8, 0.4), (0.5, 0.45, 0.4, 1))
+    add_material(spec, "clutter", appearance.clutter(looks), specular=0.3)
+    add_material(spec, "clutter_wood", appearance.wood(looks, 0.8), repeat=[2, 1], specular=0.2)
+    _box(clutter, "clutter_table", (0, 0, 0.4), (0.2, 0.8, 0.4), white, "clutter_wood")
     for i in range(6):
         size = rng.uniform(0.03, 0.12, 3)
         pos = (rng.uniform(-0.1, 0.1), rng.uniform(-0.7, 0.7), 0.8 + size[2])
-        _box(clutter, f"clutter{i}", pos, size, (*rng.uniform(0.1, 0.95, 3), 1), collide=False)
+        colour = (*rng.uniform(0.1, 0.95, 3), 1)
+        _box(clutter, f"clutter{i}", pos, size, colour, "clutter", collide=False)
 
 
 def build_scene(
@@ -191,7 +215,14 @@ def build_scene(
     quat = _quat_from_euler(roll, pitch, yaw)
     pos = np.array([x, y, support + 0.0005])
     add_object(
-        spec.worldbody, obj, name=OBJECT_BODY, pos=pos, quat=quat, use_mesh=use_mesh, spec=spec
+        spec.worldbody,
+        obj,
+        name=OBJECT_BODY,
+        pos=pos,
+        quat=quat,
+        use_mesh=use_mesh,
+        spec=spec,
+        visual=True,
     )
     if scenario == "handover":
         weld = spec.add_equality(

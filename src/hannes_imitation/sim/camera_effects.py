@@ -1,0 +1,106 @@
+"""What the palm camera's optics and sensor do to a rendered frame, cheaply.
+
+A fixed-focus board camera blurs what is nearer than a few centimetres, darkens towards the
+corners (lens shading), adapts its gain to the scene's brightness with a lag (auto-exposure) and
+adds noise that grows with the gain. A renderer gives none of these, and a policy trained on clean
+renders would meet them for the first time on the device. Parameters are in policy pixels
+(128x96), so a frame rendered at any size and then downsampled looks the same; the noise is drawn
+from the trial's seed, so a trial's frames are reproducible.
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import cv2
+import mujoco
+import numpy as np
+
+from ..device import CAMERA
+
+FOCUS_NEAR_M = 0.05  # sharp beyond this distance
+BLUR_AT_1CM = 1.2  # defocus blur (Gaussian sigma, policy pixels) at 1 cm, growing as 1/distance
+MAX_BLUR = 2.0
+VIGNETTE = 0.3  # brightness lost in the corners
+TARGET_GREY = 110.0  # mean grey level the auto-exposure aims for
+EXPOSURE_LAG_S = 0.25  # time constant of the gain's adaptation
+GAIN_RANGE = (0.6, 3.0)
+NOISE_GREY = 1.2  # noise std (grey levels, policy pixel) at gain 1
+VIEW_RAYS = 3  # a VIEW_RAYS x VIEW_RAYS grid of rays over the middle of the view measures focus
+
+
+def blur_sigma(distance_m: float) -> float:
+    """Defocus blur (policy pixels) of a surface at `distance_m`: none beyond FOCUS_NEAR_M."""
+    if distance_m >= FOCUS_NEAR_M:
+        return 0.0
+    excess = 1 / max(distance_m, 0.003) - 1 / FOCUS_NEAR_M
+    return min(MAX_BLUR, BLUR_AT_1CM * excess / (100 - 1 / FOCUS_NEAR_M))
+
+
+@cache
+def _vignette(height: int, width: int) -> np.ndarray:
+    y, x = np.mgrid[0:height, 0:width].astype(np.float32)
+    r2 = ((x - width / 2) / (width / 2)) ** 2 + ((y - height / 2) / (height / 2)) ** 2
+    return (1 - VIGNETTE * r2 / 2)[..., None]
+
+
+def view_distance(
+    model: mujoco.MjModel, data: mujoco.MjData, camera: int, exclude_body: int
+) -> float:
+    """Median distance (m) along a grid of rays through the middle of the camera's view to the
+    first visible surface: what the lens has to focus on (5 m when nothing is hit)."""
+    origin = data.cam_xpos[camera]
+    rot = data.cam_xmat[camera].reshape(3, 3)
+    groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)  # the rendered groups
+    geom = np.zeros(1, np.int32)
+    hits = []
+    for a in np.linspace(-0.3, 0.3, VIEW_RAYS):
+        for b in np.linspace(-0.25, 0.25, VIEW_RAYS):
+            direction = rot @ np.array([a, b, -1.0])
+            d = mujoco.mj_ray(
+                model,
+                data,
+                origin,
+                direction / np.linalg.norm(direction),
+                groups,
+                1,
+                exclude_body,
+                geom,
+            )
+            hits.append(d if d >= 0 else 5.0)
+    return float(np.median(hits))
+
+
+class CameraEffects:
+    """Per-trial camera state (the exposure gain) and noise, reproducible from `seed`."""
+
+    def __init__(self, seed: int, period_s: float):
+        self.seed, self.period_s = seed, period_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.gain = 1.0
+        self.rng = np.random.default_rng([self.seed, 0xCA3E7A])
+        self.last_time = -np.inf
+
+    def apply(self, image: np.ndarray, distance_m: float, time: float) -> np.ndarray:
+        """The camera's frame (uint8, same shape) for a clean render `image` (H, W, 3) uint8 at
+        `time`; a frame not later than the previous one starts a new trial."""
+        if time <= self.last_time:
+            self.reset()
+        self.last_time = time
+        height, width = image.shape[:2]
+        scale = width / CAMERA.policy_width  # rendered pixels per policy pixel
+        frame = image.astype(np.float32)
+        sigma = blur_sigma(distance_m) * scale
+        if sigma > 0.3:
+            frame = cv2.GaussianBlur(frame, (0, 0), sigma)
+        frame *= _vignette(height, width)
+        # The gain in effect was set from earlier frames; then it moves towards this one's need.
+        frame *= self.gain
+        wanted = np.clip(TARGET_GREY / max(float(frame.mean()) / self.gain, 1.0), *GAIN_RANGE)
+        self.gain += (wanted - self.gain) * (1 - np.exp(-self.period_s / EXPOSURE_LAG_S))
+        # Independent pixel noise averages down by `scale` in the downsampling: draw it larger.
+        std = NOISE_GREY * np.sqrt(self.gain) * scale
+        frame += self.rng.standard_normal(frame.shape, dtype=np.float32) * std
+        return np.clip(frame, 0, 255).astype(np.uint8)
