@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
 from pathlib import Path
 
 import cv2
@@ -18,6 +20,7 @@ from hannes_imitation.cli import main  # noqa: E402
 from hannes_imitation.data import lerobot  # noqa: E402
 from hannes_imitation.data.lerobot import (  # noqa: E402
     ACTION_FEATURE,
+    ACTION_NAMES,
     IMAGE_FEATURE,
     LABEL_COLUMN,
     STATE_FEATURE,
@@ -26,7 +29,8 @@ from hannes_imitation.data.lerobot import (  # noqa: E402
     label_of_task,
     task_of_label,
 )
-from hannes_imitation.data.store import DatasetStore  # noqa: E402
+from hannes_imitation.data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_SHAPE  # noqa: E402
+from hannes_imitation.data.store import DatasetStore, StoreWriter  # noqa: E402
 from hannes_imitation.errors import HannesError  # noqa: E402
 from tiny_store import write_tiny_store  # noqa: E402
 
@@ -100,13 +104,6 @@ def test_layout(store, lossless):
     assert frames.schema.field(ACTION_FEATURE).type == pa.list_(pa.float32(), 3)
     assert frames["index"].to_pylist() == list(range(sum(LENGTHS)))
     assert frames["timestamp"].to_pylist()[:3] == pytest.approx([0.0, 0.05, 0.1])
-
-
-def test_tasks_read_by_pandas_as_lerobot_does(lossless):
-    pd = pytest.importorskip("pandas")
-    tasks = pd.read_parquet(lossless / "meta/tasks.parquet")
-    assert tasks.iloc[1].name == "grasp the obj1 from the shelf"
-    assert tasks.loc["grasp the obj1 from the shelf", "task_index"] == 1
 
 
 def test_lossless_round_trip_is_exact(store, lossless, tmp_path):
@@ -194,20 +191,269 @@ def test_bad_inputs(store, lossless, tmp_path):
     assert {label["scenario"] for label in back.labels} == {"shelf"}
 
 
-def test_lerobot_opens_the_export(store, lossless):
-    """LeRobot's own dataset class reads the export (only where lerobot is installed)."""
-    datasets = pytest.importorskip("lerobot.datasets.lerobot_dataset")
-    dataset = datasets.LeRobotDataset("local/hannes", root=lossless)
-    assert dataset.num_episodes == len(LENGTHS) and dataset.num_frames == sum(LENGTHS)
-    assert dataset.fps == 20
-    src = DatasetStore(store)
-    first = src.episode(1)
-    item = dataset[LENGTHS[0] + 3]  # episode 1, step 3
-    assert int(item["episode_index"]) == 1 and int(item["frame_index"]) == 3
-    np.testing.assert_allclose(
-        item[STATE_FEATURE].numpy(), [first["mes_hand"][3, 0], first["mes_wrist_FE"][3, 0]]
+# ------------------------------------------------------------------------------------------------
+# LeRobot itself (0.4.4, in .venv-lerobot: scripts/setup.sh) reads our exports and writes datasets
+# that import here. tests/lerobot_checks.py runs there, once, with every job of this module; each
+# test below checks what its job read. CI sets HANNES_REQUIRE_LEROBOT=1: a missing environment
+# fails there instead of skipping.
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE_LENGTHS = [12, 7, 15, 9, 11, 6, 8, 10, 5]  # 9 episodes, 83 frames
+CODEC_NAMES = ("h264", "av1", "lossless")
+#: Windows as the policy reads them: 2 palm frames and encoders up to now, 8 actions from now on.
+DELTA_TIMESTAMPS = {
+    IMAGE_FEATURE: [-0.05, 0.0],
+    STATE_FEATURE: [-0.05, 0.0],
+    ACTION_FEATURE: [0.05 * k for k in range(8)],
+}
+#: Bounds on |read - stored| in grey levels for the lossy videos (H.264, AV1; 4:2:0 chroma) over
+#: all pixels and channels of the scene frames, as LeRobot reads them. Measured: mean 2.5-2.6,
+#: 99th percentile 17, maximum 146-176 (at the object's saturated edges; see README).
+LOSSY_BOUNDS = {"mean": 3.5, "p99": 24.0, "max": 200.0}
+#: Action names of the dataset LeRobot writes: not our order, so the import must reorder.
+THEIR_ACTION_NAMES = ["wrist_PS", "hand", "wrist_FE"]
+
+
+def scene_episode(index: int, length: int) -> tuple[dict[str, np.ndarray], dict]:
+    """Frames with what a palm camera sees: a smooth background, a table edge, and a saturated
+    object with sharp edges that grows and moves as the hand approaches; the hardest case for
+    4:2:0 video."""
+    h, w = IMAGE_SHAPE[:2]
+    rng = np.random.default_rng(index)
+    yy, xx = np.mgrid[0:h, 0:w]
+    base = np.stack([60 + 80 * yy / h, 70 + 60 * xx / w, 90 + 40 * (yy + xx) / (h + w)], -1)
+    colour = np.array([[200, 30, 30], [30, 160, 40], [240, 200, 20], [40, 60, 200]])[index % 4]
+    images = np.empty((length, h, w, 3), np.uint8)
+    for t in range(length):
+        frame = base.copy()
+        frame[yy > 0.7 * h - 2 * t] *= 0.45  # the table's edge moves up as the hand goes down
+        cx, cy, r = 30 + 5 * t + 3 * index, 40 + 2 * t, 10 + t
+        frame[(xx - cx) ** 2 + (yy - cy) ** 2 < r**2] = colour
+        frame[cy - 2 : cy + 2, max(cx - r, 0) : cx + r] = 250  # a highlight: a thin bright line
+        images[t] = np.clip(frame + rng.normal(0, 2, frame.shape), 0, 255).astype(np.uint8)
+    t = np.arange(length, dtype=np.float64)
+    episode = {
+        "image_in_hand": images,
+        "ref_move_hand": (5.0 * t + index)[:, None],
+        "ref_move_wrist_FE": (50 + 40 * np.sin(t / 3 + index))[:, None],
+        "ref_move_wrist_PS": rng.choice([-30.0, 0.0, 30.0], (length, 1)),
+        "mes_hand": (3000 + 240 * t + 7 * index).astype(np.int64)[:, None],
+        "mes_wrist_FE": (15000 - 100 * t).astype(np.int64)[:, None],
+    }
+    objects = ("013_apple", "011_banana", "006_mustard_bottle")
+    label = {"scenario": ("table", "shelf", "-")[index % 3], "object": objects[index // 3 % 3]}
+    return episode, {**label, "source": "scene", "seed": index}
+
+
+def write_scene_store(path: Path) -> Path:
+    with StoreWriter.create(path) as writer:
+        for i, length in enumerate(SCENE_LENGTHS):
+            writer.append(*scene_episode(i, length))
+    return path
+
+
+def lossy_error(read: np.ndarray, stored: np.ndarray) -> dict[str, float]:
+    error = np.abs(read.astype(np.int16) - stored.astype(np.int16))
+    return {
+        "mean": float(error.mean()),
+        "p99": float(np.percentile(error, 99)),
+        "max": float(error.max()),
+    }
+
+
+def _lerobot_python() -> str:
+    default = ROOT / ".venv-lerobot" / "bin" / "python"
+    python = os.environ.get("HANNES_LEROBOT_PYTHON", str(default))
+    if not Path(python).exists():
+        if os.environ.get("HANNES_REQUIRE_LEROBOT"):
+            pytest.fail(f"LeRobot interpreter {python} missing: run scripts/setup.sh")
+        pytest.skip("no LeRobot interpreter (scripts/setup.sh makes .venv-lerobot)")
+    return python
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> Path:
+    return write_scene_store(tmp_path_factory.mktemp("scene") / "scene.zarr")
+
+
+@pytest.fixture(scope="module")
+def theirs_arrays(tmp_path_factory) -> dict[str, np.ndarray]:
+    """What LeRobot's writer is given: scene frames, encoders, actions in THEIR_ACTION_NAMES'
+    order, one task sentence per episode."""
+    episodes = [scene_episode(10 + i, n) for i, n in enumerate((9, 14, 6))]
+    order = [ACTION_NAMES.index(n) for n in THEIR_ACTION_NAMES]
+    action = np.concatenate([np.hstack([e[k] for k in ACTION_KEYS]) for e, _ in episodes])
+    return {
+        "images": np.concatenate([e["image_in_hand"] for e, _ in episodes]),
+        "state": np.concatenate(
+            [np.hstack([e[k] for k in ENCODER_KEYS]) for e, _ in episodes]
+        ).astype(np.float32),
+        "action": action[:, order].astype(np.float32),
+        "action_names": np.array(THEIR_ACTION_NAMES),
+        "lengths": np.array([len(e["image_in_hand"]) for e, _ in episodes]),
+        "tasks": np.array([task_of_label(label) for _, label in episodes]),
+    }
+
+
+@pytest.fixture(scope="module")
+def lerobot_results(scene, theirs_arrays, tmp_path_factory) -> dict[str, tuple]:
+    """Exports the scene store three ways, runs every LeRobot job in one process (LeRobot's
+    import takes seconds) and returns each job's output; a job that failed fails its test."""
+    python = _lerobot_python()
+    work = tmp_path_factory.mktemp("lerobot-run")
+    jobs = []
+    for codec in CODEC_NAMES:
+        root = work / codec
+        export_lerobot(scene, root, codec=codec)
+        read = {"kind": "read", "id": f"read-{codec}", "delta_timestamps": DELTA_TIMESTAMPS}
+        jobs.append({**read, "root": str(root)})
+        jobs.append({"kind": "metadata", "id": f"metadata-{codec}", "root": str(root)})
+    old = work / "v2.1"
+    shutil.copytree(work / "lossless", old)
+    info = json.loads((old / "meta/info.json").read_text())
+    (old / "meta/info.json").write_text(json.dumps({**info, "codebase_version": "v2.1"}))
+    jobs.append({"kind": "refused", "id": "refused", "root": str(old), "why": "v2.1"})
+    np.savez(work / "theirs.npz", **theirs_arrays)
+    for kind in ("video", "image"):
+        root = work / f"theirs-{kind}"
+        jobs.append(
+            {
+                "kind": "write",
+                "id": f"write-{kind}",
+                "root": str(root),
+                "arrays": str(work / "theirs.npz"),
+                "videos": kind == "video",
+            }
+        )
+    for job in jobs:
+        job["out"] = str(work / f"{job['id']}.out")
+    (work / "jobs.json").write_text(json.dumps(jobs))
+    hf = work / "hf"  # nothing from the user's Hugging Face cache, nothing downloaded
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "HF_HOME": str(hf)}
+    env["HF_LEROBOT_HOME"] = str(hf / "lerobot")
+    script = Path(__file__).with_name("lerobot_checks.py")
+    done = subprocess.run(
+        [python, str(script), str(work / "jobs.json"), str(work / "results.json")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
     )
-    np.testing.assert_allclose(item[ACTION_FEATURE].numpy()[2], first["ref_move_wrist_PS"][3, 0])
-    image = item[IMAGE_FEATURE].numpy()  # (3, H, W) in [0, 1]
-    np.testing.assert_allclose(image.transpose(1, 2, 0) * 255, first["image_in_hand"][3], atol=1.0)
-    assert item["task"] == task_of_label(src.labels[1])
+    assert done.returncode == 0, done.stderr[-4000:]
+    results = json.loads((work / "results.json").read_text())
+    return {j["id"]: (results[j["id"]], Path(j["out"]), Path(j["root"])) for j in jobs}
+
+
+def _result(lerobot_results, job: str) -> tuple[Path, Path]:
+    error, out, root = lerobot_results[job]
+    if error is not None:
+        pytest.fail(f"LeRobot job {job} failed: {error}")
+    return out, root
+
+
+def _expected(store: Path) -> dict[str, np.ndarray]:
+    src = DatasetStore(store)
+    n = src.n_steps
+    lengths = np.asarray(src.episode_lengths)
+    episode = np.repeat(np.arange(len(lengths)), lengths)
+    return {
+        "images": src.read("image_in_hand", 0, n),
+        "state": np.hstack([src.read(k, 0, n) for k in ENCODER_KEYS]).astype(np.float32),
+        "action": np.hstack([src.read(k, 0, n) for k in ACTION_KEYS]).astype(np.float32),
+        "episode_index": episode,
+        "frame_index": np.concatenate([np.arange(n) for n in lengths]),
+        "starts": np.repeat(np.cumsum(lengths) - lengths, lengths),
+        "ends": np.repeat(np.cumsum(lengths), lengths),
+        "tasks": np.array([task_of_label(src.labels[e]) for e in episode]),
+    }
+
+
+def _window(expected: dict, deltas: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Rows each index's window reads (clamped to its episode, as LeRobot does) and the pads."""
+    index = np.arange(len(expected["starts"]))[:, None] + np.rint(np.array(deltas) * 20).astype(int)
+    starts, ends = expected["starts"][:, None], expected["ends"][:, None]
+    return np.clip(index, starts, ends - 1), (index < starts) | (index >= ends)
+
+
+@pytest.mark.parametrize("codec", CODEC_NAMES)
+def test_lerobot_reads_every_frame_of_each_export(codec, scene, lerobot_results):
+    out, _ = _result(lerobot_results, f"read-{codec}")
+    got, want = np.load(out), _expected(scene)
+    n = sum(SCENE_LENGTHS)
+    assert (int(got["num_episodes"]), int(got["num_frames"]), int(got["fps"])) == (9, n, 20)
+    np.testing.assert_array_equal(got["index"], np.arange(n))
+    for key in ("episode_index", "frame_index", "state", "action"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    np.testing.assert_allclose(got["timestamp"], want["frame_index"] / 20, atol=1e-6)
+    assert got["task"].tolist() == want["tasks"].tolist()
+    if codec == "lossless":
+        np.testing.assert_array_equal(got["images"], want["images"])
+    else:
+        error = lossy_error(got["images"], want["images"])
+        print(f"{codec} read by LeRobot: |error| {error}")
+        assert all(error[k] <= LOSSY_BOUNDS[k] for k in LOSSY_BOUNDS), error
+        assert error["mean"] > 0  # lossy: a reader that gave back the store's frames is wrong
+
+
+@pytest.mark.parametrize("codec", CODEC_NAMES)
+def test_lerobot_reads_windows_with_delta_timestamps(codec, scene, lerobot_results):
+    out, _ = _result(lerobot_results, f"read-{codec}")
+    got, want = np.load(out), _expected(scene)
+    # The frames of a window are the frames read one by one: lossless ones the store's.
+    frames = want["images"] if codec == "lossless" else got["images"]
+    rows, pads = _window(want, DELTA_TIMESTAMPS[IMAGE_FEATURE])
+    np.testing.assert_array_equal(got["window_images"], frames[rows])
+    np.testing.assert_array_equal(got["pad_images"], pads)
+    for key, feature in (("state", STATE_FEATURE), ("action", ACTION_FEATURE)):
+        rows, pads = _window(want, DELTA_TIMESTAMPS[feature])
+        np.testing.assert_array_equal(got[f"window_{key}"], want[key][rows], err_msg=key)
+        np.testing.assert_array_equal(got[f"pad_{key}"], pads, err_msg=key)
+    assert got["pad_action"].any() and got["pad_images"].any()  # episode ends were reached
+
+
+@pytest.mark.parametrize("codec", CODEC_NAMES)
+def test_lerobot_validates_the_metadata(codec, scene, lerobot_results):
+    """info.json, stats.json, tasks and episodes as LeRobot loads and checks them (the checks
+    are in tests/lerobot_checks.py: metadata)."""
+    out, _ = _result(lerobot_results, f"metadata-{codec}")
+    src = DatasetStore(scene)
+    tasks = list(dict.fromkeys(task_of_label(label) for label in src.labels))
+    assert json.loads(out.read_text())["tasks"] == tasks  # pandas' index: the task strings
+
+
+def test_lerobot_refuses_an_older_format_version(lerobot_results):
+    """The version check above is LeRobot's: it refuses a v2.1 info.json."""
+    out, _ = _result(lerobot_results, "refused")
+    assert out.read_text() == "BackwardCompatibilityError"
+
+
+@pytest.mark.parametrize("kind", ["video", "image"])
+def test_a_dataset_lerobot_wrote_imports(kind, theirs_arrays, lerobot_results, tmp_path, capsys):
+    """LeRobotDataset.create / add_frame / save_episode / finalize, imported with the CLI: the
+    same actions (reordered by name), encoders and episodes; the frames exact where LeRobot
+    stored images, within the lossy bound where it encoded its default AV1 video."""
+    _, root = _result(lerobot_results, f"write-{kind}")
+    info = json.loads((root / "meta/info.json").read_text())
+    assert info["features"][IMAGE_FEATURE]["dtype"] == kind
+    assert info["features"][ACTION_FEATURE]["names"] == THEIR_ACTION_NAMES
+    out = tmp_path / "theirs.zarr"
+    assert main(["dataset", "import-lerobot", str(root), "--out", str(out), "--quiet"]) == 0
+    assert "3 episodes" in capsys.readouterr().out
+    back, arrays = DatasetStore(out), theirs_arrays
+    assert list(back.episode_lengths) == arrays["lengths"].tolist()
+    n = back.n_steps
+    action = np.hstack([back.read(k, 0, n) for k in ACTION_KEYS])
+    order = [THEIR_ACTION_NAMES.index(name) for name in ACTION_NAMES]
+    np.testing.assert_array_equal(action, arrays["action"][:, order])
+    np.testing.assert_array_equal(
+        np.hstack([back.read(k, 0, n) for k in ENCODER_KEYS]), arrays["state"]
+    )
+    assert [task_of_label(label) for label in back.labels] == arrays["tasks"].tolist()
+    assert [label["lerobot_episode"] for label in back.labels] == [0, 1, 2]
+    images = back.read("image_in_hand", 0, n)
+    if kind == "image":
+        np.testing.assert_array_equal(images, arrays["images"])
+    else:
+        error = lossy_error(images, arrays["images"])
+        print(f"LeRobot's own video (AV1) imported: |error| {error}")
+        assert all(error[k] <= LOSSY_BOUNDS[k] for k in LOSSY_BOUNDS), error
