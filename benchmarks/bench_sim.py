@@ -37,6 +37,19 @@ def expert_trial(job: tuple[str, str, int]) -> tuple[str, str, int, bool, str | 
     return scenario, object_name, index, sim.status.success, sim.status.sim_invalid
 
 
+def _frame_times(sim: GraspSim) -> list[float]:
+    """Seconds per policy frame as the simulation produces it (render, camera, pipeline)."""
+    for _ in range(20):
+        sim.step(np.array([0.0, sim.fe_setpoint, 0.0]))
+    times = []
+    for _ in range(40):
+        t0 = time.perf_counter()
+        sim.observe()
+        times.append(time.perf_counter() - t0)
+    sim.close()
+    return times
+
+
 def _timings() -> dict[str, float]:
     sim = GraspSim("handover", "035_power_drill", 0, camera=False)
     expert = ScriptedExpert(sim, np.random.default_rng(1))
@@ -46,12 +59,13 @@ def _timings() -> dict[str, float]:
         sim.step(expert.act(sim))
         ticks += 1
     physics_rate = ticks * PHYSICS_STEPS_PER_TICK / (time.perf_counter() - t0)
-    frames = []
+    raw_frames = []
     for _ in range(40):
         t0 = time.perf_counter()
         to_policy_frame(np.ascontiguousarray(sim.render()[::-1, ::-1, ::-1]))
-        frames.append(time.perf_counter() - t0)
+        raw_frames.append(time.perf_counter() - t0)
     sim.close()
+    frames = _frame_times(GraspSim("handover", "035_power_drill", 0))
     t0 = time.perf_counter()
     n = 3
     for k in range(n):
@@ -59,7 +73,8 @@ def _timings() -> dict[str, float]:
     episode_s = (time.perf_counter() - t0) / n
     return {
         "physics steps/s": physics_rate,
-        "palm frame ms (640x480 render + pipeline)": 1000 * float(np.median(frames[5:])),
+        "policy palm frame ms (sim.observe)": 1000 * float(np.median(frames[5:])),
+        "palm frame ms (640x480 render + pipeline)": 1000 * float(np.median(raw_frames[5:])),
         "recorded episode s": episode_s,
         "episodes/min/core": 60 / episode_s,
     }
@@ -71,7 +86,12 @@ def main() -> None:
     parser.add_argument("--objects", default="seen")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="benchmarks/results/sim.md")
+    parser.add_argument("--timings-only", action="store_true", help="print the speed table only")
     args = parser.parse_args()
+    if args.timings_only:
+        for key, value in _timings().items():
+            print(f"| {key} | {value:,.1f} |")
+        return
     objects = parse_objects(args.objects)
     jobs = [(s, o, k) for s in SCENARIOS for o in objects for k in range(args.seeds)]
     with ProcessPoolExecutor(args.workers) as pool:

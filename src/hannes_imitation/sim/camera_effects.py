@@ -82,6 +82,16 @@ class CameraEffects:
         self.gain = 1.0
         self.rng = np.random.default_rng([self.seed, 0xCA3E7A])
         self.last_time = -np.inf
+        self._bank = np.zeros(0, np.float32)
+
+    def _noise(self, shape: tuple) -> np.ndarray:
+        """Unit Gaussian noise of `shape`: a window at a random offset into a bank drawn once
+        per trial (drawing a frame's worth each tick would cost more than the render)."""
+        size = int(np.prod(shape))
+        if len(self._bank) < 2 * size:
+            self._bank = self.rng.standard_normal(2 * size, dtype=np.float32)
+        start = int(self.rng.integers(0, len(self._bank) - size))
+        return self._bank[start : start + size].reshape(shape)
 
     def apply(self, image: np.ndarray, distance_m: float, time: float) -> np.ndarray:
         """The camera's frame (uint8, same shape) for a clean render `image` (H, W, 3) uint8 at
@@ -91,16 +101,14 @@ class CameraEffects:
         self.last_time = time
         height, width = image.shape[:2]
         scale = width / CAMERA.policy_width  # rendered pixels per policy pixel
-        frame = image.astype(np.float32)
         sigma = blur_sigma(distance_m) * scale
         if sigma > 0.3:
-            frame = cv2.GaussianBlur(frame, (0, 0), sigma)
-        frame *= _vignette(height, width)
+            image = cv2.GaussianBlur(image, (0, 0), sigma)
         # The gain in effect was set from earlier frames; then it moves towards this one's need.
-        frame *= self.gain
-        wanted = np.clip(TARGET_GREY / max(float(frame.mean()) / self.gain, 1.0), *GAIN_RANGE)
+        frame = image * (_vignette(height, width) * self.gain)
+        mean = float(np.mean(cv2.mean(image)[:3])) * (1 - VIGNETTE / 3)
+        wanted = np.clip(TARGET_GREY / max(mean, 1.0), *GAIN_RANGE)
         self.gain += (wanted - self.gain) * (1 - np.exp(-self.period_s / EXPOSURE_LAG_S))
         # Independent pixel noise averages down by `scale` in the downsampling: draw it larger.
-        std = NOISE_GREY * np.sqrt(self.gain) * scale
-        frame += self.rng.standard_normal(frame.shape, dtype=np.float32) * std
-        return np.clip(frame, 0, 255).astype(np.uint8)
+        frame += self._noise(frame.shape) * (NOISE_GREY * np.sqrt(self.gain) * scale)
+        return np.clip(frame, 0, 255, out=frame).astype(np.uint8)

@@ -52,9 +52,9 @@ MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics wen
 RESTING_SPEED = 0.5  # m/s: below this a deep contact with a support is a solver error
 ENCODER_NOISE_UNITS = 0.3
 USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
-# Without raw frames the palm camera renders at twice the policy size, not at the raw 640x480:
+# Without raw frames the palm camera renders at 1.5 times the policy size, not at 640x480:
 # area-downsampled, it gives nearly the same policy frame in a fraction of the time.
-POLICY_RENDER_SIZE = (2 * CAMERA.policy_width, 2 * CAMERA.policy_height)
+POLICY_RENDER_SIZE = (3 * CAMERA.policy_width // 2, 3 * CAMERA.policy_height // 2)
 
 
 @functools.cache

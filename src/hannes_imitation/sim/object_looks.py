@@ -312,6 +312,20 @@ def texcoords(mapping: str, corners: np.ndarray, half: np.ndarray) -> np.ndarray
     return np.where(cap[:, None, None], cap_uv, side_uv)
 
 
+def decimate(vert: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex clustering: vertices within one `cell` (m) of a grid merge into their mean, faces
+    that collapse go. A software renderer pays per triangle; 16k-face scans cost milliseconds."""
+    keys = np.floor(vert / cell).astype(np.int64)
+    _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    cluster = cluster.ravel()
+    merged = np.zeros((len(counts), 3))
+    np.add.at(merged, cluster, vert)
+    merged /= counts[:, None]
+    f = cluster[faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    return merged, np.unique(f, axis=0)
+
+
 @cache
 def _scan(path: str) -> tuple[np.ndarray, np.ndarray]:
     """A mesh file's vertices (in the file's frame) and faces, read by MuJoCo."""
@@ -345,6 +359,7 @@ def add_visual_scan(
     mujoco.mju_quat2Mat(rot, np.array(quat, float))
     vert = vert @ rot.reshape(3, 3).T + np.array(pos)
     vert = vert * np.clip(np.array(half) / np.array(mesh_half), 0.7, 1.3)
+    vert, faces = decimate(vert, faces, np.clip(max(half) / 15, 0.002, 0.005))
     look = look_for(object_name, rgba)
     uv = texcoords(look.mapping, vert[faces], np.array(half))
     mesh = spec.add_mesh(name=f"{name}/visual")

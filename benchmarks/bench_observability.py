@@ -1,0 +1,220 @@
+"""Observability benchmark: can the policy see how far the palm is from the object?
+
+The scripted expert closes the hand when the palm reaches the object; a policy has to see that
+from palm frames alone. This collects expert approaches (policy palm frames up to the step where
+the expert starts closing, with the distance from the palm's surface, where the camera sits, to
+the nearest collision surface of the object), trains a small probe CNN for about a minute on one
+CPU core and tests it on HELD-OUT objects (the 5 unseen ones) in HELD-OUT scenes (other seeds:
+other poses, lighting, colours, paths), in all three scenarios. It also reports how many frames
+at the closing step are nearly flat (grey-level std < 10), over all 20 objects x 3 scenarios.
+
+    # one simulation (PYTHONPATH picks which source tree is measured):
+    PYTHONPATH=src .venv/bin/python benchmarks/bench_observability.py collect --out /tmp/new.json
+    # the report from two runs (writes benchmarks/results/observability.md and a plot):
+    .venv/bin/python benchmarks/bench_observability.py report /tmp/old.json /tmp/new.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import cv2
+import mujoco
+import numpy as np
+import torch
+from torch import nn
+
+from hannes_imitation.sim.collect import episode_seed
+from hannes_imitation.sim.env import GraspSim
+from hannes_imitation.sim.expert import ScriptedExpert
+from hannes_imitation.tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
+
+FLAT_STD = 10.0
+NEAR_M = 0.10
+FAR_M = 0.35  # frames farther than this are left out of the probe's data
+TRAIN_SEEDS, TEST_SEEDS = (0, 1), (100, 101)
+PROBE_INPUT = (64, 48)  # the policy frame halved: enough for a probe, fast on CPU
+
+
+def palm_object_distance(sim: GraspSim) -> float:
+    """Distance (m) from the palm box (the camera's face) to the object's collision geoms."""
+    m, d = sim.model, sim.data
+    palm = m.geom("palm").id
+    fromto = np.zeros(6)
+    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == sim._object and m.geom_contype[g]]
+    return min(mujoco.mj_geomDistance(m, d, palm, g, 1.0, fromto) for g in geoms)
+
+
+def approach(scenario: str, object_name: str, seed: int):
+    """Policy frames and palm-object distances of an expert trial up to its closing step."""
+    sim = GraspSim(scenario, object_name, seed)
+    expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
+    observation, frames, distances = sim.observe(), [], []
+    while not sim.done:
+        command = expert.act(sim)
+        frames.append(observation.image)
+        distances.append(palm_object_distance(sim))
+        if expert.closing:
+            break
+        observation = sim.step(command)
+    sim.close()
+    return np.stack(frames), np.array(distances)
+
+
+def collect(args) -> None:
+    data = {"train": ([], []), "test": ([], [])}
+    closing_std = []
+    t0 = time.perf_counter()
+    for split, objects, seeds in (
+        ("train", SEEN_OBJECTS, TRAIN_SEEDS),
+        ("test", UNSEEN_OBJECTS, TEST_SEEDS),
+    ):
+        for scenario in SCENARIOS:
+            for name in objects:
+                for k in seeds:
+                    frames, dist = approach(scenario, name, episode_seed(0, scenario, name, k))
+                    grey = cv2.cvtColor(frames[-1], cv2.COLOR_RGB2GRAY)
+                    closing_std.append((scenario, name, k, float(grey.std()), float(dist[-1])))
+                    keep = dist < FAR_M
+                    data[split][0].append(frames[keep])
+                    data[split][1].append(dist[keep])
+    collect_s = time.perf_counter() - t0
+    x_train, y_train = (np.concatenate(a) for a in data["train"])
+    x_test, y_test = (np.concatenate(a) for a in data["test"])
+    predicted = train_probe(x_train, y_train, x_test, args.train_seconds)
+    error = np.abs(predicted - y_test)
+    near = y_test < NEAR_M
+    stds = np.array([c[3] for c in closing_std])
+    result = {
+        "label": args.label,
+        "collect_s": collect_s,
+        "frames": {"train": len(y_train), "test": len(y_test)},
+        "probe_median_error_m_near": float(np.median(error[near])),
+        "probe_median_error_m_far": float(np.median(error[~near])),
+        "test_distance": y_test.tolist(),
+        "test_predicted": predicted.tolist(),
+        "flat_fraction": float(np.mean(stds < FLAT_STD)),
+        "closing_std_mean": float(stds.mean()),
+        "closing_std_p10": float(np.percentile(stds, 10)),
+        "closing": closing_std,
+    }
+    print({k: v for k, v in result.items() if not isinstance(v, list)})
+    Path(args.out).write_text(json.dumps(result))
+
+
+def _probe() -> nn.Module:
+    layers, c = [], 3
+    for out in (16, 32, 48, 64):
+        layers += [nn.Conv2d(c, out, 3, stride=2, padding=1), nn.BatchNorm2d(out), nn.ReLU()]
+        c = out
+    return nn.Sequential(
+        *layers, nn.Flatten(), nn.Linear(64 * 3 * 4, 64), nn.ReLU(), nn.Linear(64, 1)
+    )
+
+
+def _tensor(frames: np.ndarray) -> torch.Tensor:
+    small = np.stack([cv2.resize(f, PROBE_INPUT, interpolation=cv2.INTER_AREA) for f in frames])
+    return torch.from_numpy(small).permute(0, 3, 1, 2).float() / 255 - 0.5
+
+
+def train_probe(x_train, y_train, x_test, seconds: float) -> np.ndarray:
+    """Train on log distance (every centimetre near contact counts as much as ten far away) for
+    `seconds`, then predict the test frames' distances (m)."""
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    model = _probe()
+    optimiser = torch.optim.AdamW(model.parameters(), 2e-3, weight_decay=1e-4)
+    x, y = _tensor(x_train), torch.from_numpy(np.log(np.clip(y_train, 0.002, None))).float()
+    rng = np.random.default_rng(0)
+    t0, steps = time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        batch = torch.from_numpy(rng.integers(0, len(x), 64))
+        images = x[batch]
+        if rng.random() < 0.5:  # mirror: the distance does not depend on left and right
+            images = images.flip(3)
+        loss = nn.functional.smooth_l1_loss(model(images).squeeze(1), y[batch], beta=0.1)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        steps += 1
+    print(f"probe: {steps} steps in {seconds:.0f} s, last loss {loss.item():.3f}")
+    model.eval()
+    with torch.no_grad():
+        out = torch.cat([model(chunk) for chunk in _tensor(x_test).split(256)])
+    return np.exp(out.squeeze(1).numpy())
+
+
+def report(args) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [json.loads(Path(p).read_text()) for p in args.runs]
+    fig, axes = plt.subplots(1, len(runs), figsize=(5 * len(runs), 4.2), sharey=True)
+    for ax, run in zip(np.atleast_1d(axes), runs, strict=True):
+        d, p = np.array(run["test_distance"]) * 100, np.array(run["test_predicted"]) * 100
+        ax.scatter(d, p, s=3, alpha=0.3)
+        ax.plot([0, 35], [0, 35], "k--", lw=1)
+        ax.set(
+            xlim=(0, 35),
+            ylim=(0, 35),
+            xlabel="true palm-object distance (cm)",
+            title=f"{run['label']}: median error {100 * run['probe_median_error_m_near']:.1f} cm"
+            " below 10 cm",
+        )
+    np.atleast_1d(axes)[0].set_ylabel("probe's estimate (cm)")
+    fig.tight_layout()
+    plot = Path(args.plot)
+    plot.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(plot, dpi=110)
+    lines = [
+        "# Observability: palm-to-object distance from palm frames",
+        "",
+        "A probe CNN (4 conv layers, 64x48 input) trained for about a minute on one CPU core on",
+        "the expert's approaches to the 15 seen objects (seeds 0-1), tested on the 5 unseen",
+        "objects in held-out scenes (seeds 100-101: other poses, lighting, colours, paths), all",
+        "three scenarios. Distance: from the palm's surface (where the camera sits) to the nearest",
+        "collision surface of the object (`mj_geomDistance`). Flat frames: grey-level std < 10 of",
+        "the 96x128 policy frame at the step where the scripted expert starts closing, over all 20",
+        "objects x 3 scenarios x 2 seeds.",
+        "",
+        "| simulation | probe median error, last 10 cm | 10-35 cm | flat frames at closing |"
+        " closing-frame grey std (mean / lowest tenth) | test frames |",
+        "|---|---|---|---|---|---|",
+    ]
+    for run in runs:
+        lines.append(
+            f"| {run['label']} | **{100 * run['probe_median_error_m_near']:.2f} cm** | "
+            f"{100 * run['probe_median_error_m_far']:.2f} cm | "
+            f"**{100 * run['flat_fraction']:.0f} %** | "
+            f"{run['closing_std_mean']:.1f} / {run['closing_std_p10']:.1f} | "
+            f"{run['frames']['test']} |"
+        )
+    lines += ["", f"![probe estimates]({Path(args.plot).relative_to(Path(args.out).parent)})"]
+    lines += ["", "Reproduce:", "", "```bash", *args.commands, "```", ""]
+    Path(args.out).write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("collect")
+    c.add_argument("--out", required=True)
+    c.add_argument("--label", default="new")
+    c.add_argument("--train-seconds", type=float, default=60.0)
+    r = sub.add_parser("report")
+    r.add_argument("runs", nargs="+")
+    r.add_argument("--out", default="benchmarks/results/observability.md")
+    r.add_argument("--plot", default="benchmarks/results/observability.png")
+    r.add_argument("--commands", nargs="*", default=[])
+    args = parser.parse_args()
+    collect(args) if args.command == "collect" else report(args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,95 @@
+"""The palm camera's realism: textured objects and scene, camera effects, the raw frame path."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from hannes_imitation.frames import to_policy_frame
+from hannes_imitation.sim.camera_effects import FOCUS_NEAR_M, CameraEffects, blur_sigma
+from hannes_imitation.sim.env import CONTROL_PERIOD_S, GraspSim
+from hannes_imitation.sim.expert import ScriptedExpert
+from hannes_imitation.sim.objects import get_object
+
+
+def _grey_std(image: np.ndarray) -> float:
+    return float(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).std())
+
+
+@pytest.mark.parametrize(
+    "scenario, object_name",
+    [("table", "004_sugar_box"), ("shelf", "006_mustard_bottle"), ("handover", "013_apple")],
+)
+def test_palm_frame_is_not_flat_when_the_expert_closes(scenario, object_name):
+    """At 1-2 cm a flat colour would hide the last centimetres from the policy."""
+    sim = GraspSim(scenario, object_name, 0, camera=False)
+    expert = ScriptedExpert(sim, np.random.default_rng(1))
+    while not expert.closing and not sim.done:
+        sim.camera = sim.time > sim.user.arrival_time - 0.6  # the last half second, for speed
+        observation = sim.step(expert.act(sim))
+    sim.close()
+    assert expert.closing
+    assert _grey_std(observation.image) >= 10
+
+
+def test_visual_scan_is_part_of_the_object_and_does_not_touch_or_weigh():
+    sim = GraspSim("table", "025_mug", 0, camera=False)
+    model = sim.model
+    visual = model.geom("object/visual").id
+    assert model.geom_bodyid[visual] == model.body("object").id
+    assert model.geom_contype[visual] == model.geom_conaffinity[visual] == 0
+    assert model.geom_group[visual] == 2  # rendered; the colliding primitives are not
+    assert model.body_mass[model.body("object").id] == pytest.approx(get_object("025_mug").mass)
+    assert sim.object_mask(width=160, height=120).mean() > 0.003
+    sim.close()
+
+
+def _frames(seed: int, n: int = 6) -> list[np.ndarray]:
+    effects = CameraEffects(seed, CONTROL_PERIOD_S)
+    rng = np.random.default_rng(0)
+    scene = rng.integers(0, 255, (144, 192, 3), dtype=np.uint8)
+    return [effects.apply(scene, 0.01 + 0.01 * k, k * CONTROL_PERIOD_S) for k in range(n)]
+
+
+def test_camera_effects_are_deterministic_per_seed_and_give_uint8_frames():
+    first, again, other = _frames(3), _frames(3), _frames(4)
+    for a, b in zip(first, again, strict=True):
+        assert a.dtype == np.uint8 and a.shape == (144, 192, 3)
+        np.testing.assert_array_equal(a, b)
+    assert any((a != c).any() for a, c in zip(first, other, strict=True))
+
+
+def test_a_frame_at_time_zero_starts_the_trial_again():
+    effects = CameraEffects(5, CONTROL_PERIOD_S)
+    dark = np.full((96, 128, 3), 30, np.uint8)
+    first = effects.apply(dark, 0.2, 0.0)
+    for k in range(1, 20):  # the gain adapts to the dark scene...
+        effects.apply(dark, 0.2, k * CONTROL_PERIOD_S)
+    assert effects.gain > 1.5
+    np.testing.assert_array_equal(effects.apply(dark, 0.2, 0.0), first)  # ...until a new trial
+
+
+def test_defocus_grows_nearer_than_the_focus_distance():
+    assert blur_sigma(FOCUS_NEAR_M) == blur_sigma(0.3) == 0.0
+    assert 0 < blur_sigma(0.03) < blur_sigma(0.01) < blur_sigma(0.005)
+
+
+def test_raw_frames_still_come_and_give_a_policy_frame_like_the_fast_path():
+    """Raw frames (640x480 BGR upside down) are rendered at full size; without them the policy
+    frame is rendered smaller, and must look alike."""
+    raw_sim = GraspSim("table", "004_sugar_box", 2, raw_frames=True, camera=False)
+    fast_sim = GraspSim("table", "004_sugar_box", 2, camera=False)
+    for tick in range(30):
+        raw_sim.camera = fast_sim.camera = tick >= 25  # a few frames, for speed
+        raw_obs = raw_sim.step(np.array([0.0, raw_sim.fe_setpoint, 0.0]))
+        fast_obs = fast_sim.step(np.array([0.0, fast_sim.fe_setpoint, 0.0]))
+    raw_sim.close()
+    fast_sim.close()
+    raw = raw_obs.raw_frame
+    assert raw.shape == (480, 640, 3) and raw.dtype == np.uint8
+    np.testing.assert_array_equal(to_policy_frame(raw), raw_obs.image)
+    assert fast_obs.raw_frame is None
+    difference = np.abs(raw_obs.image.astype(float) - fast_obs.image).mean()
+    assert difference < 8
+    assert _grey_std(fast_obs.image) == pytest.approx(_grey_std(raw_obs.image), rel=0.2)
