@@ -9,7 +9,10 @@ other poses, lighting, colours, paths), in all three scenarios. It also reports 
 at the closing step are nearly flat (grey-level std < 10), over all 20 objects x 3 scenarios.
 
     # one simulation (PYTHONPATH picks which source tree is measured):
-    PYTHONPATH=src .venv/bin/python benchmarks/bench_observability.py collect --out /tmp/new.json
+    PYTHONPATH=src .venv/bin/python benchmarks/bench_observability.py collect \
+        --frames /tmp/new.npz --out /tmp/new.json
+    # the probe again on the same frames:
+    .venv/bin/python benchmarks/bench_observability.py probe --frames /tmp/new.npz --out ...
     # the report from two runs (writes benchmarks/results/observability.md and a plot):
     .venv/bin/python benchmarks/bench_observability.py report /tmp/old.json /tmp/new.json
 """
@@ -81,16 +84,29 @@ def collect(args) -> None:
                     keep = dist < FAR_M
                     data[split][0].append(frames[keep])
                     data[split][1].append(dist[keep])
-    collect_s = time.perf_counter() - t0
-    x_train, y_train = (np.concatenate(a) for a in data["train"])
-    x_test, y_test = (np.concatenate(a) for a in data["test"])
+    arrays = {
+        f"{xy}_{split}": np.concatenate(data[split][i])
+        for split in data
+        for i, xy in enumerate("xy")
+    }
+    np.savez(args.frames, **arrays, closing=json.dumps(closing_std), label=args.label)
+    print(f"collected in {time.perf_counter() - t0:.0f} s")
+    probe(args)
+
+
+def probe(args) -> None:
+    """Train and test the probe on collected frames; write the result JSON."""
+    saved = np.load(args.frames)
+    x_train, y_train, x_test, y_test = (
+        saved[k] for k in ("x_train", "y_train", "x_test", "y_test")
+    )
+    closing_std = json.loads(str(saved["closing"]))
     predicted = train_probe(x_train, y_train, x_test, args.train_seconds)
     error = np.abs(predicted - y_test)
     near = y_test < NEAR_M
     stds = np.array([c[3] for c in closing_std])
     result = {
-        "label": args.label,
-        "collect_s": collect_s,
+        "label": str(saved["label"]),
         "frames": {"train": len(y_train), "test": len(y_test)},
         "probe_median_error_m_near": float(np.median(error[near])),
         "probe_median_error_m_far": float(np.median(error[~near])),
@@ -203,17 +219,20 @@ def report(args) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    c = sub.add_parser("collect")
-    c.add_argument("--out", required=True)
+    c = sub.add_parser("collect", help="expert approaches -> frames (.npz), then the probe")
     c.add_argument("--label", default="new")
-    c.add_argument("--train-seconds", type=float, default=60.0)
+    p = sub.add_parser("probe", help="the probe alone, on frames collected before")
+    for command in (c, p):
+        command.add_argument("--frames", required=True, help="the .npz of collected frames")
+        command.add_argument("--out", required=True, help="the result JSON")
+        command.add_argument("--train-seconds", type=float, default=60.0)
     r = sub.add_parser("report")
     r.add_argument("runs", nargs="+")
     r.add_argument("--out", default="benchmarks/results/observability.md")
     r.add_argument("--plot", default="benchmarks/results/observability.png")
     r.add_argument("--commands", nargs="*", default=[])
     args = parser.parse_args()
-    collect(args) if args.command == "collect" else report(args)
+    {"collect": collect, "probe": probe, "report": report}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -62,7 +62,7 @@ LOOKS = {
     "006_mustard_bottle": Look(
         "zcyl", (0.98, 0.82, 0.05), (0.85, 0.1, 0.1), "French's", (1.0, 1.0, 1.0)
     ),
-    "021_bleach_cleanser": Look("zcyl", (0.93, 0.93, 0.95), (0.1, 0.45, 0.75), "Soft Scrub"),
+    "021_bleach_cleanser": Look("zcyl", (0.88, 0.88, 0.9), (0.1, 0.45, 0.75), "Soft Scrub"),
     "019_pitcher_base": Look("zcyl", (0.16, 0.36, 0.75), style="plastic"),
     "024_bowl": Look("zcyl", (0.8, 0.12, 0.1), (0.95, 0.95, 0.9), style="plastic"),
     "025_mug": Look("zcyl", (0.7, 0.1, 0.1), (0.95, 0.95, 0.9), style="plastic"),
@@ -96,7 +96,10 @@ def _rng(name: str) -> np.random.Generator:
 
 def _grain(rng, rgb, h, w, strength=1.0) -> np.ndarray:
     """Colour with the fine grain of print on card or moulded plastic."""
-    amount = strength * (0.06 * fbm(rng, h, w, (96, 24)) + 0.12 * noise(rng, h, w, 1))
+    amount = (
+        0.06 * fbm(rng, h, w, (96, 24)) + 0.1 * noise(rng, h, w, 6) + 0.12 * noise(rng, h, w, 1)
+    )
+    amount *= strength
     return shade(rgb, amount)
 
 
@@ -164,7 +167,7 @@ def _box_atlas(rng, look: Look, half: np.ndarray) -> np.ndarray:
         if look.style == "foam":
             tile = _foam(rng, look.base, h, w)
         elif look.style == "plastic":
-            tile = _grain(rng, look.base, h, w, 1.5)
+            tile = _scratched(rng, _grain(rng, look.base, h, w, 2.0))
         elif look.style == "tool":
             tile = _tool_tile(rng, look, h, w, t)
         else:
@@ -172,6 +175,17 @@ def _box_atlas(rng, look: Look, half: np.ndarray) -> np.ndarray:
         col, row = t % 3, t // 3
         atlas[row * th : (row + 1) * th, col * tw : (col + 1) * tw] = cv2.resize(tile, (tw, th))
     return atlas
+
+
+def _scratched(rng, image: np.ndarray) -> np.ndarray:
+    """Fine scratches and scuffs of a used plastic or metal surface."""
+    h, w = image.shape[:2]
+    for _ in range(h * w // 4000):
+        p = rng.integers(0, (w, h))
+        q = p + rng.normal(0, 25, 2).astype(int)
+        tone = tuple(int(c) for c in image[p[1], p[0]] * rng.choice((0.7, 1.3)))
+        cv2.line(image, tuple(int(c) for c in p), tuple(int(c) for c in q), tone, 1, cv2.LINE_AA)
+    return image
 
 
 def _foam(rng, rgb, h, w) -> np.ndarray:
@@ -200,11 +214,12 @@ def _wrap_atlas(rng, look: Look, half: np.ndarray) -> np.ndarray:
     side = int(0.75 * ATLAS)
     atlas = _grain(rng, look.base, ATLAS, ATLAS, 1.2)
     if look.style == "label":
-        band = slice(int(0.25 * side), int(0.7 * side))
+        band = slice(int(0.1 * side), int(0.9 * side))
         label = _label(rng, look, ATLAS, band.stop - band.start, title=False)
         _text(label, look.title, (ATLAS * 0.3, label.shape[0] * 0.45), 0.35 * ATLAS, look.title_rgb)
         atlas[band] = label
     elif look.style == "plastic":
+        atlas = _scratched(rng, _grain(rng, look.base, ATLAS, ATLAS, 2.0))
         for k in range(1, 6):  # moulded rings
             atlas[int(k * side / 6) : int(k * side / 6) + 3] = shade(
                 look.base, np.full((3, ATLAS), -0.25)
@@ -368,6 +383,7 @@ def add_visual_scan(
     mesh.usertexcoord = uv.ravel().tolist()
     mesh.userfacetexcoord = np.arange(faces.size).tolist()
     mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+    mesh.smoothnormal = True  # no facets from the decimation in the highlights
     material = add_material(
         spec,
         f"{name}/print",
