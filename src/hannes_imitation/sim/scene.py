@@ -78,7 +78,7 @@ def _lighting(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
         specular=[0.35] * 3,
         cutoff=60,
         exponent=2,
-        castshadow=True,  # the hand's shadow on the object as it closes in
+        castshadow=False,  # shadows cost 2.5x the frame time on a software renderer
     )
     world.add_light(
         name="fill",
@@ -92,7 +92,6 @@ def _lighting(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
     spec.visual.headlight.ambient = [0.6 * rng.uniform(0.25, 0.4)] * 3
     spec.visual.headlight.diffuse = [0.05] * 3  # the palm camera carries no lamp
     spec.visual.headlight.specular = [0.0] * 3
-    spec.visual.quality.shadowsize = 512  # coarse, soft shadows: cheap on a software renderer
 
 
 def _room(spec: mujoco.MjSpec, rng: np.random.Generator) -> None:
