@@ -3,8 +3,9 @@
 Each trial is one simulated grasp (a scene drawn from the trial's seed) run by the same
 controller and safety filter that drive the real hand, for at most 10 s; success is the
 simulation's (the object lifted 5 cm and held for 0.5 s). Trials whose physics went wrong
-(`sim_invalid`) are reported and left out of the rates. Results: per object x scenario successes
-with per-scenario and overall rates and 95 % Wilson intervals (markdown, CSV, JSON), a heat map,
+(`sim_invalid`) count as failures in every rate and are listed with their cause. Results: per
+object x scenario successes with per-scenario and overall rates and 95 % Wilson intervals
+(markdown, CSV, JSON), a heat map,
 a few videos, and the controller's timing (inference latency, control rate, interventions).
 Evaluation seeds differ from the demonstrations' (collection uses base seed 0, eval 1000 by
 default), so a policy is scored on scenes it was not trained on.
@@ -26,7 +27,7 @@ from tqdm import tqdm
 from .errors import HannesError
 
 DEFAULT_SEED = 1000
-BUILT_IN_POLICIES = ("expert", "replay", "naive")
+BUILT_IN_POLICIES = ("expert", "replay", "naive", "wrong-wrist", "random")
 GROUND_TRUTH = "ground-truth"  # visual-servo:ground-truth servos on the simulation's true masks
 LIFT_OBSERVED_S = 2.0  # a trial ends this long into the user's lift when nothing was lifted
 TAIL_AFTER_SUCCESS_S = 0.5
@@ -45,7 +46,7 @@ def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float,
 
 @dataclass(frozen=True)
 class TrialJob:
-    policy: str  # a checkpoint path, "expert", "replay", "naive" or "visual-servo:SEGMENTER"
+    policy: str  # a checkpoint path, one of BUILT_IN_POLICIES or "visual-servo:SEGMENTER"
     scenario: str
     object_name: str
     index: int
@@ -54,6 +55,7 @@ class TrialJob:
     trial_store: str | None = None
     video: str | None = None
     threads: int = 1
+    objects_file: str | None = None  # user objects, by name, beside the catalogue's
 
 
 @dataclass
@@ -79,17 +81,21 @@ def _checkpoint_policy(path: str):
 
 def make_policy(job: TrialJob, sim, trial_seed: int):
     """The policy a job names, for one trial of `sim`."""
-    from .sim.backend import ExpertPolicy, NaivePolicy
+    from .sim.backend import ExpertPolicy, NaivePolicy, RandomPolicy
 
-    if job.policy == "expert":
-        return ExpertPolicy(sim, trial_seed)
+    if job.policy in ("expert", "wrong-wrist"):
+        return ExpertPolicy(sim, trial_seed, wrong_wrist=job.policy == "wrong-wrist")
     if job.policy == "naive":
         return NaivePolicy()
+    if job.policy == "random":
+        return RandomPolicy(trial_seed)
     if job.policy == "replay":
         from .control.policies import ReplayPolicy
         from .sim.collect import run_demo
 
-        demo = run_demo(job.scenario, job.object_name, job.index, base_seed=job.seed)
+        demo = run_demo(
+            job.scenario, job.object_name, job.index, job.seed, objects_file=job.objects_file
+        )
         return ReplayPolicy(demo.actions)
     if job.policy.startswith("visual-servo"):
         from .baselines.visual_servo import (
@@ -131,13 +137,15 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     from .control.controller import Controller, ControllerOptions
     from .control.trial_store import TrialStore
     from .sim.backend import SimCamera, SimClock, SimProsthesis, SimulatedUserInput, SimWorld
-    from .sim.collect import episode_seed
+    from .sim.collect import episode_seed, file_objects
     from .sim.env import CLOSING_UNITS, EPISODE_SECONDS, WRIST_TOLERANCE_DEG, GraspSim
     from .sim.render import trial_panel, write_panels
 
     torch.set_num_threads(job.threads)
     trial_seed = episode_seed(job.seed, job.scenario, job.object_name, job.index)
-    sim = GraspSim(job.scenario, job.object_name, trial_seed)
+    sim = GraspSim(
+        job.scenario, job.object_name, trial_seed, objects=file_objects(job.objects_file)
+    )
     world = SimWorld(sim)
     policy = make_policy(job, sim, trial_seed)
     label = {
@@ -215,33 +223,34 @@ def run_trial(job: TrialJob) -> TrialOutcome:
 
 
 def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
-    """Successes and valid trials per (object, scenario), per scenario and overall."""
-    valid = [o for o in outcomes if not o.sim_invalid]
+    """Successes over all trials per (object, scenario), per scenario and overall. A trial whose
+    physics went wrong (`sim_invalid`) is a failure in every rate, never left out: a simulation
+    that breaks for a policy must not flatter it."""
 
     def count(members, key=None):
-        k = sum(bool(o.extra[key]) if key else o.success for o in members)
+        k = sum(not o.sim_invalid and (bool(o.extra[key]) if key else o.success) for o in members)
         n = len(members)
         lo, hi = wilson_interval(k, n)
         return {"successes": k, "trials": n, "rate": k / n if n else None, "ci95": [lo, hi]}
 
     return {
         "cells": {
-            f"{o}/{s}": count([t for t in valid if t.object_name == o and t.scenario == s])
+            f"{o}/{s}": count([t for t in outcomes if t.object_name == o and t.scenario == s])
             for o in objects
             for s in scenarios
         },
-        "scenarios": {s: count([t for t in valid if t.scenario == s]) for s in scenarios},
-        "overall": count(valid),
-        "sim_invalid": len(outcomes) - len(valid),
+        "scenarios": {s: count([t for t in outcomes if t.scenario == s]) for s in scenarios},
+        "overall": count(outcomes),
+        "sim_invalid": sum(bool(o.sim_invalid) for o in outcomes),
         # palm within WRIST_TOLERANCE_DEG of the plan's approach when the hand starts closing
         "wrist": {
-            s: count([t for t in valid if t.scenario == s], "wrist_right") for s in scenarios
+            s: count([t for t in outcomes if t.scenario == s], "wrist_right") for s in scenarios
         },
         # the paper's criterion for the visual servo (tracking + final wrist), where scored
         "criterion": {
             s: count([t for t in scored if t.scenario == s], "success") for s in scenarios
         }
-        if (scored := [t for t in valid if "tracking_ok" in t.extra])
+        if (scored := [t for t in outcomes if "tracking_ok" in t.extra])
         else None,
     }
 
@@ -278,7 +287,7 @@ def write_markdown(report: dict, path: Path) -> None:
         "",
         f"{report['trials_per_cell']} trials per object and scenario, seed {report['seed']}, "
         f"inference latency charged to the simulation: {report['latency']}. Cells: successes / "
-        "valid trials; rates with 95 % Wilson intervals.",
+        "trials, `sim_invalid` trials counted as failures; rates with 95 % Wilson intervals.",
         "",
         "| Object | " + " | ".join(scenarios) + " |",
         "|---|" + "---|" * len(scenarios),
@@ -306,7 +315,13 @@ def write_markdown(report: dict, path: Path) -> None:
     lines += [
         "",
         f"Overall: {_pct(table['overall'])} ({table['overall']['successes']}/"
-        f"{table['overall']['trials']}); sim_invalid trials left out: {table['sim_invalid']}.",
+        f"{table['overall']['trials']}); sim_invalid trials (failures above): "
+        f"{table['sim_invalid']}.",
+        *(
+            f"- sim_invalid: {t['scenario']} {t['object_name']} #{t['index']}: {t['sim_invalid']}"
+            for t in report["trials"]
+            if t["sim_invalid"]
+        ),
         "",
         f"Controller: inference {timing['inference_ms_median']:.1f} ms median "
         f"(worst trial p99 {timing['inference_ms_p99']:.1f} ms), control rate "
@@ -373,6 +388,7 @@ def evaluate(
     videos: int = 2,
     record: bool = True,
     progress: bool = True,
+    objects_file: str | Path | None = None,
 ) -> dict:
     """Run the design (scenarios x objects x trials); write and return the report."""
     if trials < 1:
@@ -400,6 +416,7 @@ def evaluate(
             str(store) if record else None,
             None,
             threads=1 if workers > 1 else 2,
+            objects_file=str(objects_file) if objects_file else None,
         )
         for s in scenarios
         for o in objects

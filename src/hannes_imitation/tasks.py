@@ -45,6 +45,15 @@ UNSEEN_OBJECTS: tuple[str, ...] = (
     "025_mug",
     "055_baseball",
 )
+#: The objects that may fairly be grasped in any orientation (round, or nearly): the others are
+#: "elongated", and a hand that meets them with the wrong wrist should fail.
+ROUND_OBJECTS: tuple[str, ...] = (
+    "013_apple",
+    "016_pear",
+    "017_orange",
+    "056_tennis_ball",
+    "055_baseball",
+)
 OBJECT_SETS: dict[str, tuple[str, ...]] = {
     "seen": SEEN_OBJECTS,
     "train": SEEN_OBJECTS,

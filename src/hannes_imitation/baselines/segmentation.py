@@ -199,7 +199,7 @@ def _place(sim, rng: np.random.Generator) -> None:
 
     user, plan = sim.user, sim.plan
     t = rng.uniform(0.0, user.arrival_time)
-    wrist = user.update(t, 0.0)
+    wrist = user.approach_position(t)
     ps_lo, ps_hi = np.radians(WRIST_PS_RANGE_DEG)
     if rng.random() < RANDOM_WRIST_SHARE:
         ps, fe = rng.uniform(ps_lo, ps_hi), rng.uniform(WRIST_FE.low, WRIST_FE.high)

@@ -116,12 +116,14 @@ def warm_up(runner, device, calls: int = 10) -> dict:
 
 def _cmd_eval(args) -> int:
     from ..evaluate import evaluate
-    from ..tasks import parse_objects, parse_scenarios
+    from ..sim.objects import select_objects
+    from ..tasks import parse_scenarios
 
+    _, objects = select_objects(args.objects, args.objects_file)
     report = evaluate(
         args.policy,
         parse_scenarios(args.scenarios),
-        parse_objects(args.objects),
+        objects,
         args.trials,
         args.out,
         workers=args.workers,
@@ -129,6 +131,7 @@ def _cmd_eval(args) -> int:
         latency=parse_latency(args.latency),
         videos=args.videos,
         record=not args.no_record,
+        objects_file=args.objects_file,
     )
     print(Path(args.out, "results.md").read_text())
     return 0 if report["table"]["overall"]["trials"] else 2
@@ -175,10 +178,17 @@ def register(commands) -> None:
     ev.add_argument(
         "--policy",
         required=True,
-        help="a checkpoint, expert, replay, naive (no wrist motion), or visual-servo[:SEGMENTER]",
+        help="a checkpoint, expert, replay, naive (no wrist motion), wrong-wrist (the opposite "
+        "preset), random (uniform commands), or visual-servo[:SEGMENTER]",
     )
     ev.add_argument("--scenarios", default="table,shelf,handover")
-    ev.add_argument("--objects", default="seen", help="seen, unseen, all or ids")
+    ev.add_argument(
+        "--objects", default="seen", help="seen, unseen, all or ids (of --objects-file too)"
+    )
+    ev.add_argument(
+        "--objects-file",
+        help="JSON list of user objects (the format of `hannes sim collect --objects-file`)",
+    )
     ev.add_argument("--trials", type=int, default=10, help="per object and scenario")
     ev.add_argument("--workers", type=int, default=1)
     ev.add_argument("--seed", type=int, default=DEFAULT_SEED)

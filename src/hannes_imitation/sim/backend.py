@@ -16,9 +16,10 @@ import numpy as np
 from ..control.controller import HAND_INDEX, UserInput
 from ..control.interfaces import ActionChunk, Frame, PolicyObservation, Prosthesis, ProsthesisState
 from ..control.safety import PS_INDEX
-from ..device import HAND
+from ..device import DOFS, HAND
 from .env import GraspSim
 from .expert import CLOSE_DISTANCE_M, STEP_UNITS, ScriptedExpert
+from .grasp import opposite_preset
 
 TRIGGER_DISTANCE_M = 0.08  # the user signals "grasp" this far from the grasp pose
 
@@ -113,18 +114,20 @@ class SimulatedUserInput(UserInput):
 
 class ExpertPolicy:
     """The scripted expert behind the policy protocol: privileged (it reads the simulation's
-    true state), so closed-loop runs of it show what the controller and filter cost."""
+    true state), so closed-loop runs of it show what the controller and filter cost.
+    `wrong_wrist` turns it into the wrong-wrist baseline: the same person, the opposite preset."""
 
     obs_steps = 1
     action_steps = 1
     controls_hand = True
 
-    def __init__(self, sim: GraspSim, seed: int):
+    def __init__(self, sim: GraspSim, seed: int, *, wrong_wrist: bool = False):
         self.sim, self.seed = sim, seed
+        self.plan = opposite_preset(sim.plan, sim.scene) if wrong_wrist else sim.plan
         self.reset()
 
     def reset(self) -> None:
-        self.expert = ScriptedExpert(self.sim, np.random.default_rng(self.seed + 1))
+        self.expert = ScriptedExpert(self.sim, np.random.default_rng(self.seed + 1), self.plan)
 
     def predict(self, observation: PolicyObservation) -> ActionChunk:
         return ActionChunk.held(self.expert.act(self.sim), observation.time)
@@ -229,3 +232,24 @@ class NaivePolicy:
         if self.wrist is None:
             self.wrist = observation.encoders[-1].copy()
         return ActionChunk.held(np.array([self.wrist[0], self.wrist[1], 0.0]), observation.time)
+
+
+class RandomPolicy:
+    """Uniformly random commands within the device bounds, a new one every tick: the baseline
+    that knows nothing, and the stress test of the physics (every command it sends has been
+    through the safety filter, so the simulation must hold for all of them)."""
+
+    obs_steps = 1
+    action_steps = 1
+    controls_hand = True
+
+    def __init__(self, seed: int):
+        self.seed = seed
+        self.reset()
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed + 2)
+
+    def predict(self, observation: PolicyObservation) -> ActionChunk:
+        action = [self.rng.uniform(d.low, d.high) for d in DOFS]
+        return ActionChunk.held(np.array(action), observation.time)

@@ -67,7 +67,7 @@ class Demo:
 
 
 @functools.cache
-def _file_objects(path: str | None) -> dict[str, ObjectSpec]:
+def file_objects(path: str | None) -> dict[str, ObjectSpec]:
     """User objects of an objects file, loaded once per process."""
     return load_objects_file(path) if path else {}
 
@@ -82,7 +82,7 @@ def run_demo(
 ) -> Demo:
     """One expert demonstration, recorded at the control rate."""
     seed = episode_seed(base_seed, scenario, object_name, index)
-    sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=_file_objects(objects_file))
+    sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=file_objects(objects_file))
     expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
     images, encoders, actions, raw_frames = [], [], [], []
     observation = sim.observe()

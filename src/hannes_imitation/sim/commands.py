@@ -6,25 +6,12 @@ import argparse
 import json
 
 
-def _select(text: str, objects_file: str | None) -> tuple[dict, tuple[str, ...]]:
-    """User objects from --objects-file, and an object selection, which may name them."""
-    from ..tasks import parse_objects
-    from .objects import load_objects_file
-
-    extra = load_objects_file(objects_file) if objects_file else {}
-    wanted = [name.strip() for name in text.split(",") if name.strip()]
-    if extra and all(name in extra for name in wanted):
-        return extra, tuple(wanted)
-    ycb = [name for name in wanted if name not in extra]
-    chosen = parse_objects(",".join(ycb)) if ycb else ()
-    return extra, tuple(name for name in wanted if name in extra) + chosen
-
-
 def _cmd_collect(args) -> int:
     from ..tasks import parse_scenarios
     from .collect import collect
+    from .objects import select_objects
 
-    _, objects = _select(args.objects, args.objects_file)
+    _, objects = select_objects(args.objects, args.objects_file)
     summary = collect(
         parse_scenarios(args.scenarios),
         objects,
@@ -50,10 +37,11 @@ def _cmd_collect(args) -> int:
 def _cmd_render(args) -> int:
     from ..errors import HannesError
     from ..tasks import parse_scenarios
+    from .objects import select_objects
     from .render import render_trial
 
     (scenario,) = parse_scenarios(args.scenario)
-    extra, selected = _select(args.object, args.objects_file)
+    extra, selected = select_objects(args.object, args.objects_file)
     if len(selected) != 1:
         raise HannesError(f"--object names one object, got {args.object!r}")
     (object_name,) = selected

@@ -51,6 +51,7 @@ MAX_PENETRATION_M = 0.005  # deeper contacts mean the physics went wrong
 MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics went wrong
 RESTING_SPEED = 0.5  # m/s: below this a deep contact with a support is a solver error
 ENCODER_NOISE_UNITS = 0.3
+INITIAL_PS_OFFSET_DEG = (30.0, 80.0)  # the wrist's start, away from the planned P/S
 USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
 # Without raw frames the palm camera renders at 1.5 times the policy size, not at 640x480:
 # area-downsampled, it gives nearly the same policy frame in a fraction of the time.
@@ -81,6 +82,21 @@ class TrialStatus:
     sim_invalid: str | None = None  # why the physics is not to be trusted, if it is not
     lifted_for: float = 0.0
     events: list[str] = field(default_factory=list)
+
+
+def _initial_wrist(plan: GraspPlan, rng: np.random.Generator) -> tuple[float, float]:
+    """Where the wrist starts (P/S rad, F/E units): as in the paper's demonstrations, in a random
+    configuration away from the grasp pose, so that a hand which never turns its wrist meets
+    the object at the wrong orientation. P/S is 30-80 degrees off the plan, to either side
+    (mirrored back into the joint range); F/E up to 25 units off."""
+    ps_lo, ps_hi = WRIST_PS_RANGE_DEG
+    offset = rng.uniform(*INITIAL_PS_OFFSET_DEG) * rng.choice((-1.0, 1.0))
+    ps = np.degrees(plan.ps_rad) + offset
+    if not ps_lo <= ps <= ps_hi:
+        ps = np.degrees(plan.ps_rad) - offset
+    fe_goal = wrist_fe_units(np.degrees(plan.fe_rad))
+    fe = np.clip(fe_goal + rng.uniform(-25, 25), WRIST_FE.low, WRIST_FE.high)
+    return float(np.radians(np.clip(ps, ps_lo, ps_hi))), float(fe)
 
 
 class GraspSim:
@@ -116,14 +132,7 @@ class GraspSim:
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}  # by size, made on first use
         self.camera_effects = CameraEffects(seed, CONTROL_PERIOD_S)
         self._ids()
-        # The wrist starts away from the grasp pose, but not so far that the palm camera loses
-        # the object: the policy has to see what it turns towards.
-        ps_lo, ps_hi = np.radians(WRIST_PS_RANGE_DEG)
-        fe_goal = wrist_fe_units(np.degrees(self.plan.fe_rad))
-        self.initial_wrist = (
-            float(np.clip(self.plan.ps_rad + np.radians(rng.uniform(-35, 35)), ps_lo, ps_hi)),
-            float(np.clip(fe_goal + rng.uniform(-25, 25), WRIST_FE.low, WRIST_FE.high)),
-        )
+        self.initial_wrist = _initial_wrist(self.plan, rng)
         self.reset()
 
     def _ids(self) -> None:
@@ -134,6 +143,8 @@ class GraspSim:
         self._object_qvel = m.jnt_dofadr[m.body_jntadr[self._object]]
         palm = m.body("palm").id
         self._hand_bodies = {b for b in range(m.nbody) if self._in_subtree(b, palm)}
+        self._thumb_bodies = {b for b in self._hand_bodies if m.body(b).name.startswith("thumb")}
+        self._finger_bodies = {b for b in self._hand_bodies if m.body(b).name.startswith("finger")}
         self._partner = m.body(PARTNER_HAND).mocapid[0] if self.scenario == "handover" else None
         self._weld = m.equality(HANDOVER_WELD).id if self.scenario == "handover" else None
         self._palm = palm
@@ -210,11 +221,12 @@ class GraspSim:
         ctrl[self._act["hand"]] = self.hand_setpoint / HAND.span * TENDON_CLOSED
         ctrl[self._act["wrist_FE"]] = np.radians(wrist_fe_deg(self.fe_setpoint))
         ctrl[self._act["wrist_PS"]] = self.ps_target
-        wrist = self.user.update(self.time, self.hand_units())
+        wrist = self.user.update(self.time, self.hand_units(), self.grips_object())
         for joint, value in zip(USER_JOINTS[:3], wrist, strict=True):
             ctrl[self._act[joint]] = value
-        if self._weld is not None and self.user.lifting and self.data.eq_active[self._weld]:
-            self.data.eq_active[self._weld] = 0  # the partner lets go once the user pulls
+        partner_feels_it = self.user.saw_hold or self.user.lifting
+        if self._weld is not None and partner_feels_it and self.data.eq_active[self._weld]:
+            self.data.eq_active[self._weld] = 0  # the partner lets go once the hand holds it
             self.status.events.append(f"partner released at {self.time:.2f} s")
         for _ in range(PHYSICS_STEPS_PER_TICK):
             if self._partner is not None and not self.data.eq_active[self._weld]:
@@ -241,6 +253,13 @@ class GraspSim:
             else:
                 into_other = min(into_other, c.dist)
         return bodies, into_hand, into_other
+
+    def grips_object(self) -> bool:
+        """The object is touched from opposing sides: by the thumb and a finger, or by the palm
+        and a finger (a handle wrapped against the palm)."""
+        touching, _, _ = self._object_contacts()
+        fingers = bool(touching & self._finger_bodies)
+        return fingers and bool(touching & self._thumb_bodies or self._palm in touching)
 
     def _check_physics(self) -> None:
         """Flag the trial when the object penetrates something or moves faster than a fall from

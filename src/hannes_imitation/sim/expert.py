@@ -18,6 +18,7 @@ from ..device import (
     wrist_fe_units,
 )
 from .env import GraspSim
+from .grasp import GraspPlan
 
 STEP_UNITS = TELEOP_KEYS["q"].value  # 3 units per key repeat
 PS_SPEED = TELEOP_KEYS["z"].value  # 30
@@ -27,8 +28,11 @@ CLOSE_DISTANCE_M = 0.006  # the palm is "in place" this close to its planned pos
 class ScriptedExpert:
     """One expert per trial; `act(sim)` gives the next command in device units."""
 
-    def __init__(self, sim: GraspSim, rng: np.random.Generator):
-        self.plan = sim.plan
+    def __init__(self, sim: GraspSim, rng: np.random.Generator, plan: GraspPlan | None = None):
+        """`plan` replaces the trial's own grasp plan (the wrong-wrist baseline turns the wrist
+        to the opposite preset, and closes where the expert closes)."""
+        self.plan = plan or sim.plan
+        self.palm_target = sim.plan.palm_target
         self.reaction_s = rng.uniform(0.15, 0.5)
         self.miss_rate = rng.uniform(0.0, 0.15)  # key repeats that do not register
         # a person lets go of the key within about one tick's travel of the goal
@@ -54,7 +58,7 @@ class ScriptedExpert:
         if abs(fe_error) >= STEP_UNITS / 2 and self._key():
             self.fe_ref += float(np.sign(fe_error) * min(STEP_UNITS, abs(fe_error)))
         arrived = sim.time >= sim.user.arrival_time - 0.1
-        near = np.linalg.norm(sim.palm_centre - self.plan.palm_target) < CLOSE_DISTANCE_M
+        near = np.linalg.norm(sim.palm_centre - self.palm_target) < CLOSE_DISTANCE_M
         if not self.closing and (arrived or near):
             self.closing = True
         if self.closing and self._key():

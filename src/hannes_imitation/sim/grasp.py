@@ -9,7 +9,7 @@ the palm faces the hand's +y.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -101,3 +101,18 @@ def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
     palm_target = surface - normal * (PALM_CLEARANCE + PALM_HALF[1])
     ps, fe = _best_wrist_angles(normal, yaw, pitch, ps_hint)
     return GraspPlan(kind, palm_target, normal, ps, fe, yaw, pitch)
+
+
+def opposite_preset(plan: GraspPlan, scene: SceneInfo) -> GraspPlan:
+    """The plan with the other wrist preset: a top grasp where a side (or handle) grasp is
+    planned and vice versa. The palm target stays: the user aims the forearm as before, only
+    the wrist faces the wrong way (the `wrong-wrist` baseline)."""
+    rotation = np.zeros(9)
+    mujoco.mju_quat2Mat(rotation, scene.object_quat)
+    if plan.kind == "top":
+        tilt = rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch)
+        kind, normal, ps_hint = "side", tilt @ np.array([0, 1.0, 0]), 0.0
+    else:
+        kind, normal, ps_hint = "top", -rotation.reshape(3, 3)[:, 2], np.pi / 2
+    ps, fe = _best_wrist_angles(normal, plan.forearm_yaw, plan.forearm_pitch, ps_hint)
+    return replace(plan, kind=kind, approach=normal, ps_rad=ps, fe_rad=fe)

@@ -20,7 +20,13 @@ from __future__ import annotations
 
 import math
 
-from ..device import CAMERA, WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100, WRIST_PS_RANGE_DEG
+from ..device import (
+    CAMERA,
+    HAND_UNITS_PER_S,
+    WRIST_FE_DEG_AT_0,
+    WRIST_FE_DEG_AT_100,
+    WRIST_PS_RANGE_DEG,
+)
 
 PALM_HALF = (0.045, 0.015, 0.0425)  # half-sizes: distal (x), thickness (y), width (z)
 PALM_OFFSET = 0.045  # wrist F/E axis to palm centre, m
@@ -40,11 +46,34 @@ TENDON_COEF = {
 }
 #: Tendon length (weighted sum of hand joint angles) at 100 hand units.
 TENDON_CLOSED = sum(TENDON_COEF.values()) * JOINT_CLOSED_RAD
+#: The hand motor's tendon force limit: the thumb's tip pushes with about 18 N, each finger's
+#: with about 6 N (a prosthesis, not a vice; twice this wedged objects against the shelf panel
+#: hard enough to shoot them out at 2 m/s).
+HAND_FORCE = 0.3
+#: The motor's speed limit, as damping on the tendon: at its force limit the hand closes no
+#: faster than 1.5x its nominal speed (HAND_UNITS_PER_S), as a geared motor that was blocked and
+#: is let go accelerates to its no-load speed; without it, fingers released from an object
+#: snapped shut at 3-4x that speed and flicked thin objects (the screwdriver) out at 2.4 m/s.
+HAND_TENDON_DAMPING = HAND_FORCE / (1.5 * HAND_UNITS_PER_S / 100.0 * TENDON_CLOSED)
 #: The user's servo gains and force limits: compliant enough not to crush, strong enough to lift.
 USER_KP, USER_FORCE = 800.0, 60.0
 USER_ROT_KP, USER_TORQUE = 150.0, 15.0
 
-CONTACT = 'condim="4" friction="1 0.02 0.001" solref="0.005 1" solimp="0.95 0.99 0.001"'
+#: Contact parameters shared by the hand, the scenes and the objects (1 ms timestep, elliptic
+#: cones, impratio 10). The time constant is the smallest MuJoCo allows at this timestep (2
+#: steps): contacts as stiff as they can be, so that a hand pressed into an object by the user's
+#: arm, or an object squeezed against the table, sinks in by a millimetre or two, not by the
+#: 5-9 mm that a softer contact let through (and that flagged a quarter of the trials invalid).
+#: Overdamped (damping ratio 2): a stiff, critically damped contact kicked a light object (the
+#: foam brick, a cup) to 2.5 m/s for a millisecond when a closing finger first touched it.
+CONTACT_CONDIM = 4
+CONTACT_FRICTION = (1.0, 0.02, 0.001)  # sliding, torsional, rolling
+CONTACT_SOLREF = (0.002, 2.0)
+CONTACT_SOLIMP = (0.95, 0.99, 0.001)
+CONTACT = (
+    f'condim="{CONTACT_CONDIM}" friction="{" ".join(map(str, CONTACT_FRICTION))}" '
+    f'solref="{" ".join(map(str, CONTACT_SOLREF))}" solimp="{" ".join(map(str, CONTACT_SOLIMP))}"'
+)
 
 
 def _camera_xml() -> str:
@@ -155,7 +184,7 @@ def prosthesis_xml() -> str:
     </body>
   </worldbody>
   <tendon>
-    <fixed name="hand_tendon">{tendon}</fixed>
+    <fixed name="hand_tendon" damping="{HAND_TENDON_DAMPING:.5f}">{tendon}</fixed>
   </tendon>
   <actuator>
     <position name="user_x" joint="user_x" kp="{USER_KP}" forcerange="-{USER_FORCE} {USER_FORCE}"/>
@@ -167,7 +196,7 @@ def prosthesis_xml() -> str:
               forcerange="-{USER_TORQUE} {USER_TORQUE}"/>
     <position name="wrist_PS" joint="wrist_PS" kp="40" forcerange="-6 6"/>
     <position name="wrist_FE" joint="wrist_FE" kp="40" forcerange="-6 6"/>
-    <position name="hand" tendon="hand_tendon" kp="4" forcerange="-0.6 0.6"
+    <position name="hand" tendon="hand_tendon" kp="4" forcerange="-{HAND_FORCE} {HAND_FORCE}"
               ctrlrange="0 {TENDON_CLOSED:.4f}"/>
   </actuator>
   <contact>

@@ -31,14 +31,11 @@ import numpy as np
 from ..errors import HannesError
 from ..tasks import SEEN_OBJECTS, UNSEEN_OBJECTS
 from .appearance import add_material, print_grain
+from .hand import CONTACT_CONDIM, CONTACT_FRICTION, CONTACT_SOLREF
 from .object_looks import add_visual_scan
 
-#: Contact parameters that hold objects in the hand (1 ms timestep, elliptic cones, impratio 10).
-CONDIM = 4
-# Sliding, torsional, rolling. Rolling friction only acts with condim 6 (a pair uses the larger
-# condim of its two geoms): a condim-6 table stops tipped tall boxes rocking on their edges sooner.
-FRICTION = (1.0, 0.02, 0.001)
-SOLREF = (0.005, 1.0)
+#: Objects collide with the contact parameters of the hand and the scenes (`hand.py`).
+CONDIM, FRICTION, SOLREF = CONTACT_CONDIM, CONTACT_FRICTION, CONTACT_SOLREF
 GEOM_GROUP = 2  # visible by default; segmentation renders find an object by its geom names
 HIDDEN_GROUP = 3  # not rendered by default: collision geoms under a textured visual scan
 
@@ -699,3 +696,17 @@ def save_objects_file(path, objects) -> None:
         ]
         entries.append({k: v for k, v in entry.items() if v is not None})
     Path(path).write_text(json.dumps(entries, indent=1) + "\n")
+
+
+def select_objects(text: str, objects_file: str | None) -> tuple[dict, tuple[str, ...]]:
+    """User objects from an --objects-file, and an object selection (`seen`, ids, ...), which
+    may name them: what `hannes sim collect`, `sim render` and `eval` choose from."""
+    from ..tasks import parse_objects
+
+    extra = load_objects_file(objects_file) if objects_file else {}
+    wanted = [name.strip() for name in text.split(",") if name.strip()]
+    if extra and all(name in extra for name in wanted):
+        return extra, tuple(wanted)
+    ycb = [name for name in wanted if name not in extra]
+    chosen = parse_objects(",".join(ycb)) if ycb else ()
+    return extra, tuple(name for name in wanted if name in extra) + chosen

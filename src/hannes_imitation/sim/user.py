@@ -2,8 +2,13 @@
 
 Like the paper's trials: the hand starts 30-50 cm from the object, approaches along a noisy path
 at a varied speed, slows down for the last centimetres along the palm's approach direction,
-stops at the grasp pose and, once the hand has closed on the object (or after a timeout), lifts
-it about 15 cm. The user only moves the forearm; wrist and fingers belong to the policy.
+stops at the grasp pose and, once the hand holds the object (or after a timeout), lifts it about
+15 cm. The user only moves the forearm; wrist and fingers belong to the policy.
+
+"Holds" is what a person sees: the object gripped from opposing sides (thumb against fingers,
+or palm against fingers) and the hand no longer closing. A hand that closed into a fist in free
+air, or stopped half-open next to the object, holds nothing, and the user waits; only the
+timeout (4 s after arriving) makes them lift regardless, as they give up on the grasp.
 """
 
 from __future__ import annotations
@@ -18,9 +23,9 @@ from .grasp import GraspPlan
 FINAL_APPROACH = 0.07  # m travelled along the approach direction at the end, slowly
 LIFT_HEIGHT = 0.15
 LIFT_SPEED = 0.15  # m/s
-WAIT_TIMEOUT_S = 4.0  # the user lifts anyway when the hand has not closed by then
-CLOSED_UNITS = 90.0  # hand encoder reading taken as "closed" in free air
-STALL_UNITS = 20.0  # ...or above this and no longer moving: closed on the object
+WAIT_TIMEOUT_S = 4.0  # the user lifts anyway when the hand holds nothing by then
+SETTLED_S = 0.3  # the hand encoder has moved less than SETTLED_UNITS over this long...
+SETTLED_UNITS = 1.0  # ...so the fingers have stopped closing
 
 
 def _min_jerk(s: float) -> float:
@@ -50,35 +55,45 @@ class SimulatedUser:
         self.t_final = FINAL_APPROACH / self.final_speed
         self.reaction_s = rng.uniform(0.15, 0.35)
         self.lift_started: float | None = None
-        self._closed_since: float | None = None
-        self._hand_history: deque[float] = deque(maxlen=int(0.3 / CONTROL_PERIOD_S))
+        self._held_since: float | None = None
+        self._hand_history: deque[float] = deque(maxlen=round(SETTLED_S / CONTROL_PERIOD_S))
 
     @property
     def arrival_time(self) -> float:
         return self.t_travel + self.t_final
 
     @property
+    def saw_hold(self) -> bool:
+        """The user has seen the hand holding the object (and lifts after a reaction time)."""
+        return self._held_since is not None
+
+    @property
     def lifting(self) -> bool:
         return self.lift_started is not None
 
-    def _hand_closed(self, hand_units: float) -> bool:
+    def _holds(self, hand_units: float, gripped: bool) -> bool:
+        """Gripped from opposing sides and the fingers settled: what a person sees as held."""
         self._hand_history.append(hand_units)
-        if hand_units >= CLOSED_UNITS:
-            return True
         full = len(self._hand_history) == self._hand_history.maxlen
-        return full and hand_units > STALL_UNITS and hand_units - self._hand_history[0] < 1.0
+        settled = full and abs(hand_units - self._hand_history[0]) < SETTLED_UNITS
+        return gripped and settled
 
-    def update(self, t: float, hand_units: float) -> np.ndarray:
-        """The wrist position the user aims for at time `t`, given what the hand encoder shows."""
+    def update(self, t: float, hand_units: float, gripped: bool) -> np.ndarray:
+        """The wrist position the user aims for at time `t`, given the hand encoder and whether
+        the hand grips the object from opposing sides."""
         if not self.lifting and t >= self.arrival_time:
-            if self._closed_since is None and self._hand_closed(hand_units):
-                self._closed_since = t
-            closed = self._closed_since is not None and t - self._closed_since >= self.reaction_s
-            if closed or t - self.arrival_time >= WAIT_TIMEOUT_S:
+            if self._held_since is None and self._holds(hand_units, gripped):
+                self._held_since = t
+            held = self._held_since is not None and t - self._held_since >= self.reaction_s
+            if held or t - self.arrival_time >= WAIT_TIMEOUT_S:
                 self.lift_started = t
         if self.lifting:
             s = _min_jerk((t - self.lift_started) * LIFT_SPEED / LIFT_HEIGHT)
             return self.target + np.array([0, 0, LIFT_HEIGHT * s])
+        return self.approach_position(t)
+
+    def approach_position(self, t: float) -> np.ndarray:
+        """Where the approach puts the wrist at time `t` (the path alone, no lift)."""
         if t < self.t_travel:
             s = _min_jerk(t / self.t_travel)
             return self.start + (self.pre - self.start) * s + self.wobble * np.sin(np.pi * s)
