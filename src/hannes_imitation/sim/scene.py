@@ -31,6 +31,7 @@ TABLE_HEIGHT = 0.75
 SHELF_HEIGHT = 1.02
 HANDOVER_HEIGHT = (0.95, 1.10)
 SITE_X = 0.55  # the grasp site in front of the user's start
+SUPPORT_FRICTION = (0.4, 0.005, 0.0001)  # sliding, torsional, rolling: lacquer and laminate
 MAX_GRIP_WIDTH = 0.1  # wider than this across the grip, an object is taken by its handle
 
 
@@ -233,6 +234,7 @@ def build_scene(
         weld.data = [0.0] * 10 + [1.0, 0.0]
         weld.solref = [0.02, 1.0]  # a hand, not a vice: the object yields when squeezed
     _external_camera(spec, np.array([x, y, support + 0.08]))
+    _slippery_supports(spec)
     model = spec.compile()
     info = SceneInfo(
         scenario,
@@ -247,6 +249,19 @@ def build_scene(
         handle_bar(obj),
     )
     return model, info
+
+
+def _slippery_supports(spec: mujoco.MjSpec) -> None:
+    """Table and shelf surfaces are lacquered wood and laminate, far more slippery than the
+    hand's rubber or the objects: their friction decides every contact they take part in
+    (MuJoCo otherwise takes the larger of the two). With rubber-on-table friction a fingertip
+    that landed beside a flat object stuck there, where a real one slides in under it."""
+    for body in ("table", "shelf"):
+        if (support := spec.body(body)) is None:
+            continue
+        for geom in support.geoms:
+            geom.priority = 1
+            geom.friction = list(SUPPORT_FRICTION)
 
 
 def _external_camera(spec: mujoco.MjSpec, target: np.ndarray) -> None:
