@@ -8,7 +8,12 @@ import hannes_imitation.sim  # noqa: F401  (registers HannesGrasp-v0)
 from hannes_imitation.cli import main
 from hannes_imitation.data.merge import merge
 from hannes_imitation.data.store import DatasetStore
-from hannes_imitation.device import CAMERA, WRIST_PS_DEG_PER_S_PER_UNIT, wrist_fe_deg
+from hannes_imitation.device import (
+    CAMERA,
+    WRIST_PS_DEG_PER_S_PER_UNIT,
+    wrist_fe_deg,
+    wrist_fe_units,
+)
 from hannes_imitation.errors import HannesError
 from hannes_imitation.sim.collect import collect
 from hannes_imitation.sim.env import GraspSim
@@ -59,9 +64,15 @@ def test_hand_encoder_follows_the_motor_in_free_air(free_sim):
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("object_name", ["013_apple", "004_sugar_box", "035_power_drill"])
-def test_palm_camera_sees_the_object_at_the_start(scenario, object_name):
+def test_palm_camera_sees_the_object_from_the_start_with_the_wrist_at_the_grasp_pose(
+    scenario, object_name
+):
+    """The wrist starts in a random configuration (it may look away); turned to the grasp pose,
+    the palm camera sees the object already from the start of the approach."""
     for seed in range(2):
         sim = GraspSim(scenario, object_name, seed, camera=False)
+        sim.initial_wrist = (sim.plan.ps_rad, wrist_fe_units(np.degrees(sim.plan.fe_rad)))
+        sim.reset()
         mask = sim.object_mask(width=160, height=120)
         sim.close()
         assert mask.mean() > 0.003, (scenario, object_name, seed)
@@ -72,6 +83,8 @@ def test_palm_camera_has_the_real_intrinsics(object_name, seed):
     """A ball's silhouette is centred where the real camera's pinhole model projects its centre
     (seeds where the ball is well inside the frame)."""
     sim = GraspSim("table", object_name, seed, camera=False)
+    sim.initial_wrist = (sim.plan.ps_rad, wrist_fe_units(np.degrees(sim.plan.fe_rad)))
+    sim.reset()
     for _ in range(10):  # early in the approach, the ball at rest
         sim.step(np.array([0.0, sim.fe_setpoint, 0.0]))
     mask = sim.object_mask()
