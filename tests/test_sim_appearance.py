@@ -41,7 +41,7 @@ def test_visual_scan_is_part_of_the_object_and_does_not_touch_or_weigh():
     assert model.geom_contype[visual] == model.geom_conaffinity[visual] == 0
     assert model.geom_group[visual] == 2  # rendered; the colliding primitives are not
     assert model.body_mass[model.body("object").id] == pytest.approx(get_object("025_mug").mass)
-    assert sim.object_mask(width=160, height=120).mean() > 0.003
+    assert sim.object_mask("external", 160, 120).mean() > 0.003  # the scan's pixels count
     sim.close()
 
 
