@@ -217,7 +217,7 @@ def test_geoms_carry_the_object_name_and_grasping_contact():
         assert model.geom_condim[g] == 4
         assert model.geom_group[g] == 2
         assert model.geom_friction[g][0] == 1.0
-        np.testing.assert_allclose(model.geom_solref[g], (0.005, 1.0))
+        np.testing.assert_allclose(model.geom_solref[g], objects.SOLREF)
     assert model.jnt_type[model.body_jntadr[body]] == mujoco.mjtJoint.mjJNT_FREE
 
 

@@ -28,6 +28,7 @@ from hannes_imitation.device import (
     WRIST_PS,
     WRIST_PS_DEG_PER_S_PER_UNIT,
     WRIST_PS_RANGE_DEG,
+    wrist_fe_units,
 )
 from hannes_imitation.errors import HannesError
 from hannes_imitation.evaluate import TrialJob, check_policy_spec, run_trial
@@ -292,6 +293,13 @@ def test_image_motion_signs_match_the_simulation():
     from hannes_imitation.sim.env import GraspSim
 
     sim = GraspSim("table", "025_mug", 1, camera=False)
+    # the wrist near the grasp pose, where the palm camera sees the mug (it starts turned away),
+    # 20 degrees short of it so pronation is not stopped by the joint limit; the forearm held
+    # still, so that the image moves by the wrist's rotation alone
+    fe_goal = wrist_fe_units(np.degrees(sim.plan.fe_rad))
+    sim.initial_wrist = (sim.plan.ps_rad - np.radians(20), fe_goal)
+    sim.user.approach_position = lambda t: sim.user.start
+    sim.reset()
 
     def centroid():
         vs, us = np.nonzero(sim.object_mask(width=W, height=H))
@@ -316,7 +324,7 @@ def test_image_motion_signs_match_the_simulation():
             )
             focal = INTRINSICS.fx if along == 0 else INTRINSICS.fy
             assert np.sign(shift[along]) == np.sign(moved)
-            # about one focal length per radian (pure rotation), the user's drift aside
+            # about one focal length per radian (pure rotation)
             assert abs(shift[along]) == pytest.approx(focal * abs(turned), rel=0.3)
             assert abs(shift[1 - along]) < 0.3 * abs(shift[along])
     finally:
@@ -324,8 +332,10 @@ def test_image_motion_signs_match_the_simulation():
 
 
 def test_closed_loop_on_true_masks_tracks_and_ends_in_the_right_wrist_configuration():
+    """A trial whose wrist starts with the bottle in the palm camera's view (32 degrees off the
+    plan): a servo can only servo on what it sees."""
     outcome = run_trial(
-        TrialJob("visual-servo:ground-truth", "table", "006_mustard_bottle", 0, seed=0)
+        TrialJob("visual-servo:ground-truth", "table", "006_mustard_bottle", 7, seed=0)
     )
     result = {**outcome.extra, "lifted": outcome.success}
     assert result["tracking_ok"] and result["in_view_share"] == 1.0
