@@ -30,9 +30,9 @@ class ScriptedExpert:
 
     def __init__(self, sim: GraspSim, rng: np.random.Generator, plan: GraspPlan | None = None):
         """`plan` replaces the trial's own grasp plan (the wrong-wrist baseline turns the wrist
-        to the opposite preset, and closes where the expert closes)."""
+        to the opposite preset, and closes where the expert closes: the palm target is the
+        same)."""
         self.plan = plan or sim.plan
-        self.palm_target = sim.plan.palm_target
         self.reaction_s = rng.uniform(0.15, 0.5)
         self.miss_rate = rng.uniform(0.0, 0.15)  # key repeats that do not register
         # a person lets go of the key within about one tick's travel of the goal
@@ -58,7 +58,7 @@ class ScriptedExpert:
         if abs(fe_error) >= STEP_UNITS / 2 and self._key():
             self.fe_ref += float(np.sign(fe_error) * min(STEP_UNITS, abs(fe_error)))
         arrived = sim.time >= sim.user.arrival_time - 0.1
-        near = np.linalg.norm(sim.palm_centre - self.palm_target) < CLOSE_DISTANCE_M
+        near = np.linalg.norm(sim.palm_centre - self.plan.palm_target) < CLOSE_DISTANCE_M
         if not self.closing and (arrived or near):
             self.closing = True
         if self.closing and self._key():

@@ -77,6 +77,14 @@ def _best_wrist_angles(normal: np.ndarray, yaw: float, pitch: float, ps_hint: fl
     return float(ps[i]), float(fe[i])
 
 
+def _preset_approach(kind: str, scene: SceneInfo, up: np.ndarray) -> tuple[np.ndarray, float]:
+    """A preset's palm normal and P/S hint: palm down onto the object for a top grasp (full
+    pronation), facing +y with the object's tilt for a side or handle grasp (P/S near 0)."""
+    if kind == "top":
+        return -up, np.pi / 2
+    return rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch) @ np.array([0, 1.0, 0]), 0.0
+
+
 def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
     """The grasp for the object of `scene` with the user's forearm at `yaw`, `pitch`."""
     half = np.array(scene.half_extents)
@@ -86,17 +94,16 @@ def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
     up = rotation[:, 2]
     # the grasp aims at where the object's volume is, not at its bounding box's centre
     centre = scene.object_pos + rotation @ np.array([*scene.centroid_xy, 0.0])
-    tilt = rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch)
-    if scene.handle is not None:  # palm against the bar, fingers round it
-        kind, normal, ps_hint = "handle", tilt @ np.array([0, 1.0, 0]), 0.0
+    tall = 2 * half[2] >= TALL_OBJECT
+    kind = "handle" if scene.handle is not None else "side" if tall else "top"
+    normal, ps_hint = _preset_approach(kind, scene, up)
+    if kind == "handle":  # palm against the bar, fingers round it
         bar = scene.object_pos + rotation @ scene.handle
         surface = bar - normal * HANDLE_HALF_DEPTH
-    elif 2 * half[2] >= TALL_OBJECT:
-        kind, normal, ps_hint = "side", tilt @ np.array([0, 1.0, 0]), 0.0
+    elif kind == "side":
         width = np.abs(rotation[1]) @ half  # the object's half width along the approach (y)
         surface = centre + up * min(half[2], SIDE_GRASP_HEIGHT) - normal * width
     else:
-        kind, normal, ps_hint = "top", -up, np.pi / 2
         surface = centre + up * 2 * half[2]
     palm_target = surface - normal * (PALM_CLEARANCE + PALM_HALF[1])
     ps, fe = _best_wrist_angles(normal, yaw, pitch, ps_hint)
@@ -109,10 +116,7 @@ def opposite_preset(plan: GraspPlan, scene: SceneInfo) -> GraspPlan:
     the wrist faces the wrong way (the `wrong-wrist` baseline)."""
     rotation = np.zeros(9)
     mujoco.mju_quat2Mat(rotation, scene.object_quat)
-    if plan.kind == "top":
-        tilt = rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch)
-        kind, normal, ps_hint = "side", tilt @ np.array([0, 1.0, 0]), 0.0
-    else:
-        kind, normal, ps_hint = "top", -rotation.reshape(3, 3)[:, 2], np.pi / 2
+    kind = "side" if plan.kind == "top" else "top"
+    normal, ps_hint = _preset_approach(kind, scene, rotation.reshape(3, 3)[:, 2])
     ps, fe = _best_wrist_angles(normal, plan.forearm_yaw, plan.forearm_pitch, ps_hint)
     return replace(plan, kind=kind, approach=normal, ps_rad=ps, fe_rad=fe)
