@@ -96,10 +96,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=10, help="per object and scenario")
     parser.add_argument(
-        "--baseline-trials",
+        "--random-trials",
         type=int,
         default=None,
-        help="for wrong-wrist and random (default: --trials)",
+        help="for the random policy, which only has the invalid budget to meet (default: --trials)",
     )
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--policies", default=",".join(POLICIES))
@@ -109,7 +109,7 @@ def main() -> None:
     out = Path(args.out)
     reports = {}
     for policy in args.policies.split(","):
-        n = args.trials if policy in ("expert", "naive") else args.baseline_trials or args.trials
+        n = args.random_trials or args.trials if policy == "random" else args.trials
         reports[policy] = _run(policy, n, args.workers, out)
     lines = [
         f"# Does the wrist matter? ({platform.machine()}, {time.strftime('%Y-%m-%d')})",
@@ -118,7 +118,7 @@ def main() -> None:
         "held 0.5 s within 10 s; `sim_invalid` trials count as failures. Elongated = the 15 "
         f"objects other than {', '.join(ROUND_OBJECTS)}. Command: "
         f"`.venv/bin/python benchmarks/bench_wrist.py --trials {args.trials}"
-        + (f" --baseline-trials {args.baseline_trials}" if args.baseline_trials else "")
+        + (f" --random-trials {args.random_trials}" if args.random_trials else "")
         + "`.",
         "",
         "| policy | trials/cell | overall | elongated | round | "

@@ -99,6 +99,7 @@ def _cmd_reproduce(args) -> int:
         demos_per_object=args.demos_per_object,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
+        policy=not args.baselines_only,
         latency=parse_latency(args.latency),
     )
     if min(plan.trials, plan.seen_trials, plan.baseline_trials, plan.demos_per_object) < 1:
@@ -132,10 +133,17 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument(
         "--seen-trials", type=int, default=None, help="on the seen objects (default: --trials)"
     )
-    reproduce.add_argument("--baseline-trials", type=int, default=10, help="expert/naive trials")
+    reproduce.add_argument(
+        "--baseline-trials", type=int, default=10, help="expert, naive and wrong-wrist trials"
+    )
     reproduce.add_argument("--workers", type=int, default=2)
     reproduce.add_argument("--latency", default=None, help="none, measured or seconds")
     reproduce.add_argument("--no-visual-servo", action="store_true")
+    reproduce.add_argument(
+        "--baselines-only",
+        action="store_true",
+        help="collect and evaluate the expert and the baselines, without training the policy",
+    )
     reproduce.set_defaults(func=_cmd_reproduce)
 
     dataset = commands.add_parser("dataset", help="inspect, validate and build dataset stores")

@@ -2,7 +2,8 @@
 `hannes reproduce` (the full design, which writes docs/results.md).
 
 Both run the same stages: simulated demonstrations -> training -> offline validation (Fig. 3) ->
-closed-loop evaluation (Tables II-IV) beside the expert and a naive baseline (no wrist motion).
+closed-loop evaluation (Tables II-IV) beside the expert and the baselines that do nothing clever
+with the wrist: naive (no wrist motion) and wrong-wrist (the opposite grasp preset).
 `reproduce` keeps each stage's output in its folder and skips a stage whose output exists, so an
 interrupted run continues where it stopped; the stage timings are recorded with the machine.
 """
@@ -34,6 +35,7 @@ class Plan:
     seen_trials: int = 10  # ... on the seen objects
     baseline_trials: int = 10  # ... for the expert and the naive baseline
     visual_servo: bool = True
+    policy: bool = True  # train and evaluate the policy; off: regenerate the baselines alone
     seed: int = 0
     workers: int = 2
     latency: float | str | None = None
@@ -118,20 +120,20 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
         resume = (run / "config.json").exists()
         train(None if resume else store, run, None if resume else config, resume=resume)
 
-    stages.run("train", out / "run" / "trained.json", lambda: _mark(train_or_resume, run))
-    stages.run(
-        "validate",
-        out / "validate" / "errors.json",
-        lambda: validate(checkpoint, store, out / "validate"),
-    )
-    evaluations = {
-        "policy_seen": (str(checkpoint), plan.objects, plan.seen_trials),
-        "policy_unseen": (str(checkpoint), plan.unseen, plan.trials),
-        "expert_seen": ("expert", plan.objects, plan.baseline_trials),
-        "expert_unseen": ("expert", plan.unseen, plan.baseline_trials),
-        "naive_seen": ("naive", plan.objects, plan.baseline_trials),
-        "naive_unseen": ("naive", plan.unseen, plan.baseline_trials),
-    }
+    evaluations = {}
+    if plan.policy:
+        stages.run("train", out / "run" / "trained.json", lambda: _mark(train_or_resume, run))
+        stages.run(
+            "validate",
+            out / "validate" / "errors.json",
+            lambda: validate(checkpoint, store, out / "validate"),
+        )
+        evaluations["policy_seen"] = (str(checkpoint), plan.objects, plan.seen_trials)
+        evaluations["policy_unseen"] = (str(checkpoint), plan.unseen, plan.trials)
+    for baseline in ("expert", "naive", "wrong-wrist"):
+        name = baseline.replace("-", "_")
+        evaluations[f"{name}_seen"] = (baseline, plan.objects, plan.baseline_trials)
+        evaluations[f"{name}_unseen"] = (baseline, plan.unseen, plan.baseline_trials)
     if plan.visual_servo and plan.unseen:
         segmenter = out / "segmenter"
         stages.run("segmenter", segmenter / "done.json", lambda: _train_segmenter(segmenter, plan))

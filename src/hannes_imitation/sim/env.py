@@ -37,7 +37,7 @@ from .grasp import GraspPlan, plan_grasp
 from .hand import TENDON_CLOSED
 from .objects import ObjectSpec, get_object
 from .scene import HANDOVER_WELD, OBJECT_BODY, PARTNER_HAND, build_scene
-from .user import SimulatedUser
+from .user import SimulatedUser, pre_grasp, start_in_view
 
 PHYSICS_STEPS_PER_TICK = round(CONTROL_PERIOD_S / 0.001)
 EPISODE_SECONDS = 10.0
@@ -52,6 +52,7 @@ MAX_OBJECT_SPEED = 2.0  # m/s, faster without being thrown means the physics wen
 RESTING_SPEED = 0.5  # m/s: below this a deep contact with a support is a solver error
 ENCODER_NOISE_UNITS = 0.3
 INITIAL_PS_OFFSET_DEG = (30.0, 80.0)  # the wrist's start, away from the planned P/S
+START_TRIES = 12  # wrist and start draws until one starts clear of everything
 USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
 # Without raw frames the palm camera renders at 1.5 times the policy size, not at 640x480:
 # area-downsampled, it gives nearly the same policy frame in a fraction of the time.
@@ -127,12 +128,12 @@ class GraspSim:
         yaw = rng.uniform(-0.15, 0.15)
         pitch = rng.uniform(-0.05, 0.25)
         self.plan: GraspPlan = plan_grasp(self.scene, yaw, pitch)
-        self.user = SimulatedUser(self.plan, self.scene.object_pos, rng)
+        self._ids()
+        self.initial_wrist, start = self._choose_start(rng)
+        self.user = SimulatedUser(self.plan, start, rng)
         self._noise = np.random.default_rng(seed + 7919)
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}  # by size, made on first use
         self.camera_effects = CameraEffects(seed, CONTROL_PERIOD_S)
-        self._ids()
-        self.initial_wrist = _initial_wrist(self.plan, rng)
         self.reset()
 
     def _ids(self) -> None:
@@ -148,6 +149,8 @@ class GraspSim:
         self._partner = m.body(PARTNER_HAND).mocapid[0] if self.scenario == "handover" else None
         self._weld = m.equality(HANDOVER_WELD).id if self.scenario == "handover" else None
         self._palm = palm
+        forearm = m.joint("user_x").bodyid[0]
+        self._user_bodies = {b for b in range(m.nbody) if self._in_subtree(b, forearm)}
 
     def _in_subtree(self, body: int, root: int) -> bool:
         while body > 0:
@@ -156,23 +159,63 @@ class GraspSim:
             body = self.model.body_parentid[body]
         return False
 
+    # -- the start -------------------------------------------------------------------------
+    def _choose_start(self, rng: np.random.Generator) -> tuple[tuple[float, float], np.ndarray]:
+        """The wrist's start angles and the wrist's start position, with the palm camera aimed
+        at the object: the first draw that comes level with the pre-grasp point or from above
+        (a person does not reach up from under a table) and, on the first half of its way,
+        touches nothing. After START_TRIES draws the last one is raised to that level."""
+        scratch = mujoco.MjData(self.model)
+        pre = pre_grasp(self.plan)
+        for _ in range(START_TRIES):
+            wrist = _initial_wrist(self.plan, rng)
+            self._set_pose(scratch, np.zeros(3), wrist)
+            camera = self.model.cam("palm_camera").id
+            offset = scratch.cam_xpos[camera].copy()
+            direction = -scratch.cam_xmat[camera].reshape(3, 3)[:, 2]  # cameras look along -z
+            start = start_in_view(self._object_centre(), offset, direction, rng)
+            if start[2] >= pre[2] and not any(
+                self._touches(scratch, start + (pre - start) * s, wrist) for s in (0.0, 0.25, 0.5)
+            ):
+                return wrist, start
+        start[2] = max(start[2], pre[2])
+        return wrist, start
+
+    def _object_centre(self) -> np.ndarray:
+        rotation = np.zeros(9)
+        mujoco.mju_quat2Mat(rotation, self.scene.object_quat)
+        local = np.array([*self.scene.centroid_xy, self.scene.half_extents[2]])
+        return self.scene.object_pos + rotation.reshape(3, 3) @ local
+
+    def _set_pose(self, data: mujoco.MjData, wrist_pos: np.ndarray, wrist: tuple[float, float]):
+        """Put the forearm at `wrist_pos` (aimed as planned) and the wrist at (P/S rad, F/E
+        units), commands included, and update the kinematics."""
+        ps, fe_units = wrist
+        forearm = (*wrist_pos, self.plan.forearm_yaw, self.plan.forearm_pitch)
+        pose = dict(zip(USER_JOINTS, forearm, strict=True))
+        pose.update(wrist_PS=ps, wrist_FE=np.radians(wrist_fe_deg(fe_units)))
+        for joint, value in pose.items():
+            data.qpos[self._qpos[joint]] = value
+            data.ctrl[self._act[joint]] = value
+        mujoco.mj_forward(self.model, data)
+
+    def _touches(self, data: mujoco.MjData, wrist_pos: np.ndarray, wrist: tuple[float, float]):
+        """Whether the forearm and hand, posed so, touch anything."""
+        self._set_pose(data, wrist_pos, wrist)
+        bodies = self.model.geom_bodyid
+        return any(
+            bodies[c.geom1] in self._user_bodies or bodies[c.geom2] in self._user_bodies
+            for c in data.contact[: data.ncon]
+        )
+
     # -- state -----------------------------------------------------------------------------
     def reset(self) -> Observation:
         mujoco.mj_resetData(self.model, self.data)
         self.time = 0.0
         self.status = TrialStatus()
-        ps, fe_units = self.initial_wrist
-        self.ps_target = ps
+        self.ps_target, fe_units = self.initial_wrist
         self.fe_setpoint, self.hand_setpoint = fe_units, 0.0
-        start = self.user.start
-        pose = dict(
-            zip(USER_JOINTS, (*start, self.plan.forearm_yaw, self.plan.forearm_pitch), strict=True)
-        )
-        pose.update(wrist_PS=ps, wrist_FE=np.radians(wrist_fe_deg(fe_units)))
-        for joint, value in pose.items():
-            self.data.qpos[self._qpos[joint]] = value
-            self.data.ctrl[self._act[joint]] = value
-        mujoco.mj_forward(self.model, self.data)
+        self._set_pose(self.data, self.user.start, self.initial_wrist)
         self._object_z0 = float(self.data.xpos[self._object][2])
         self._object_peak = self._object_z0
         return self.observe()

@@ -1,9 +1,11 @@
 """The simulated user: moves the forearm towards the object, waits for the hand, then lifts.
 
-Like the paper's trials: the hand starts 30-50 cm from the object, approaches along a noisy path
-at a varied speed, slows down for the last centimetres along the palm's approach direction,
-stops at the grasp pose and, once the hand holds the object (or after a timeout), lifts it about
-15 cm. The user only moves the forearm; wrist and fingers belong to the policy.
+Like the paper's trials: the hand starts 30-50 cm from the object with the palm camera aimed at
+it (a person points the hand at what they want to take, whatever the wrist is doing; see
+`start_in_view`), approaches along a noisy path at a varied speed, slows down for the last
+centimetres along the palm's approach direction, stops at the grasp pose and, once the hand
+holds the object (or after a timeout), lifts it about 15 cm. The user only moves the forearm;
+wrist and fingers belong to the policy.
 
 "Holds" is what a person sees: the object gripped from opposing sides (thumb against fingers,
 or palm against fingers) and the hand no longer closing. A hand that closed into a fist in free
@@ -28,6 +30,27 @@ SETTLED_S = 0.3  # the hand encoder has moved less than SETTLED_UNITS over this 
 SETTLED_UNITS = 1.0  # ...so the fingers have stopped closing
 
 
+def pre_grasp(plan: GraspPlan) -> np.ndarray:
+    """Where the slow final approach along the palm's direction begins."""
+    return plan.wrist_target - plan.approach * FINAL_APPROACH
+
+
+def start_in_view(
+    aim: np.ndarray,
+    camera_offset: np.ndarray,
+    camera_direction: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """A wrist start 30-45 cm from `aim` along the palm camera's line of sight, so that the
+    camera sees the object from the first frame: a person points the hand at the object, and
+    the wrist's wrong angle shows in where the scene lies in the view, not in an empty frame.
+    `camera_offset` is the camera's position relative to the wrist, `camera_direction` its
+    viewing direction, both for the wrist's start angles; the aim point wanders by 1.5 cm."""
+    seen_at = aim + rng.normal(0, 0.015, 3)
+    camera = seen_at - camera_direction * rng.uniform(0.30, 0.45)
+    return camera - camera_offset
+
+
 def _min_jerk(s: float) -> float:
     s = min(max(s, 0.0), 1.0)
     return s**3 * (10 - 15 * s + 6 * s**2)
@@ -36,18 +59,12 @@ def _min_jerk(s: float) -> float:
 class SimulatedUser:
     """Forearm targets (wrist position, yaw, pitch) over time for one grasp."""
 
-    def __init__(self, plan: GraspPlan, object_pos: np.ndarray, rng: np.random.Generator):
+    def __init__(self, plan: GraspPlan, start: np.ndarray, rng: np.random.Generator):
+        """`start`: where the wrist starts (from `start_in_view`)."""
         self.plan = plan
         self.target = plan.wrist_target
-        self.pre = self.target - plan.approach * FINAL_APPROACH
-        for _ in range(20):  # a start 30-50 cm from the object, roughly behind the palm
-            back = -plan.approach + rng.normal(0, 0.2, 3)
-            back /= np.linalg.norm(back)
-            start = self.pre + back * rng.uniform(0.2, 0.4)
-            start[2] = max(start[2], self.pre[2])  # come level or from above, never from under
-            if 0.30 <= np.linalg.norm(start - object_pos) <= 0.50:
-                break
-        self.start = start
+        self.pre = pre_grasp(plan)
+        self.start = np.asarray(start, dtype=float)
         self.speed = rng.uniform(0.12, 0.25)
         self.final_speed = rng.uniform(0.04, 0.07)
         self.wobble = rng.normal(0, 0.02, 3)  # the path's sideways bow
