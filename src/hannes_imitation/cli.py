@@ -80,7 +80,7 @@ def _cmd_synth(args) -> int:
 def _cmd_demo(args) -> int:
     from .pipeline import run_demo
 
-    return run_demo(args.out, seed=args.seed, workers=args.workers)
+    return run_demo(args.out, seed=args.seed, workers=args.workers, inference=args.inference)
 
 
 def _cmd_reproduce(args) -> int:
@@ -101,6 +101,7 @@ def _cmd_reproduce(args) -> int:
         visual_servo=not args.no_visual_servo,
         policy=not args.baselines_only,
         latency=parse_latency(args.latency),
+        inference=args.inference,
     )
     if min(plan.trials, plan.seen_trials, plan.baseline_trials, plan.demos_per_object) < 1:
         raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
@@ -110,6 +111,7 @@ def _cmd_reproduce(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .control.commands import add_inference_arg
     from .data.merge import DEFAULT_TOLERANCE_PERIODS, DEFAULT_TOLERANCE_S
 
     parser = argparse.ArgumentParser(prog="hannes", description=__doc__.splitlines()[0])
@@ -120,6 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--workers", type=int, default=2, help="simulation processes (default 2)")
+    add_inference_arg(demo)
     demo.set_defaults(func=_cmd_demo)
 
     reproduce = commands.add_parser(
@@ -139,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     reproduce.add_argument("--workers", type=int, default=2)
     reproduce.add_argument("--latency", default=None, help="none, measured or seconds")
     reproduce.add_argument("--no-visual-servo", action="store_true")
+    add_inference_arg(reproduce)
     reproduce.add_argument(
         "--baselines-only",
         action="store_true",

@@ -7,6 +7,8 @@ simulation's (the object lifted 5 cm and held for 0.5 s). Trials whose physics w
 object x scenario successes with per-scenario and overall rates and 95 % Wilson intervals
 (markdown, CSV, JSON), a heat map,
 a few videos, and the controller's timing (inference latency, control rate, interventions).
+A checkpoint runs on the inference path `--inference` names (`control.policies`); by default
+fast where its accuracy check on the checkpoint passes, otherwise exact, chosen once here.
 Evaluation seeds differ from the demonstrations' (collection uses base seed 0, eval 1000 by
 default), so a policy is scored on scenes it was not trained on.
 """
@@ -56,6 +58,7 @@ class TrialJob:
     video: str | None = None
     threads: int = 1
     objects_file: str | None = None  # user objects, by name, beside the catalogue's
+    inference: str = "exact"  # a checkpoint's inference path (control.policies.INFERENCE_MODES)
 
 
 @dataclass
@@ -77,6 +80,15 @@ def _checkpoint_policy(path: str):
     from .policy.checkpoint import load_policy
 
     return load_policy(path)
+
+
+@functools.cache
+def _inference_model(path: str, mode: str):
+    """One model per worker process and path: FastPolicy's prepacking is done once, not per
+    trial (each trial's runner re-seeds and clears its frame cache)."""
+    from .control.policies import inference_model
+
+    return inference_model(_checkpoint_policy(path), mode)
 
 
 def make_policy(job: TrialJob, sim, trial_seed: int):
@@ -111,7 +123,20 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
         return load_visual_servo(segmenter or None, sim=sim)
     from .control.policies import DiffusionPolicyRunner
 
-    return DiffusionPolicyRunner(_checkpoint_policy(job.policy), seed=trial_seed)
+    return DiffusionPolicyRunner(_inference_model(job.policy, job.inference), seed=trial_seed)
+
+
+def resolve_checkpoint_inference(policy: str, inference: str | None) -> dict | None:
+    """For a checkpoint: the inference path its trials run on (`--inference`, or chosen by the
+    fast path's accuracy check on it) and the check's deviation; None for other policies."""
+    from .control.policies import INFERENCE_MODES, resolve_inference
+
+    if inference is not None and inference not in INFERENCE_MODES:
+        raise HannesError(f"--inference takes {', '.join(INFERENCE_MODES)}, got {inference!r}")
+    if policy in BUILT_IN_POLICIES or policy.startswith("visual-servo"):
+        return None
+    mode, deviation = resolve_inference(_checkpoint_policy(policy), inference)
+    return {"mode": mode, "fast_deviation_range_pct": deviation}
 
 
 def check_policy_spec(policy: str) -> None:
@@ -312,6 +337,15 @@ def write_markdown(report: dict, path: Path) -> None:
             + " |"
         ]
     timing = report["timing"]
+    path_note = ""
+    if report.get("inference"):
+        chosen = report["inference"]
+        path_note = f" on the {chosen['mode']} path"
+        if chosen["fast_deviation_range_pct"] is not None:
+            path_note += (
+                f" (chosen: fast's accuracy check {chosen['fast_deviation_range_pct']:.2f} % of "
+                "range, fast at 1 % or less)"
+            )
     lines += [
         "",
         f"Overall: {_pct(table['overall'])} ({table['overall']['successes']}/"
@@ -323,7 +357,7 @@ def write_markdown(report: dict, path: Path) -> None:
             if t["sim_invalid"]
         ),
         "",
-        f"Controller: inference {timing['inference_ms_median']:.1f} ms median "
+        f"Controller: inference{path_note} {timing['inference_ms_median']:.1f} ms median "
         f"(worst trial p99 {timing['inference_ms_p99']:.1f} ms), control rate "
         f"{timing['control_rate_hz']:.1f} Hz, trial ends {timing['ends']}, filter interventions "
         f"{timing['interventions'] or 'none'}.",
@@ -389,13 +423,16 @@ def evaluate(
     record: bool = True,
     progress: bool = True,
     objects_file: str | Path | None = None,
+    inference: str | None = None,
 ) -> dict:
-    """Run the design (scenarios x objects x trials); write and return the report."""
+    """Run the design (scenarios x objects x trials); write and return the report. `inference`:
+    a checkpoint's path (fast, exact, eager; None: fast where its accuracy check passes)."""
     if trials < 1:
         raise HannesError("--trials must be at least 1")
     if workers < 1:
         raise HannesError("--workers must be at least 1")
     check_policy_spec(policy)
+    chosen = resolve_checkpoint_inference(policy, inference)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     store = out / "trials.zarr"
@@ -417,6 +454,7 @@ def evaluate(
             None,
             threads=1 if workers > 1 else 2,
             objects_file=str(objects_file) if objects_file else None,
+            inference=chosen["mode"] if chosen else "exact",
         )
         for s in scenarios
         for o in objects
@@ -447,6 +485,7 @@ def evaluate(
         "trials_per_cell": trials,
         "seed": seed,
         "latency": latency,
+        "inference": chosen,
         "table": _cells(outcomes, scenarios, objects),
         "timing": _timing(outcomes),
         "trials": [asdict(o) for o in outcomes],

@@ -39,6 +39,7 @@ class Plan:
     seed: int = 0
     workers: int = 2
     latency: float | str | None = None
+    inference: str | None = None  # the policy's path (None: fast where its check passes)
 
 
 DEMO_PLAN = Plan(
@@ -152,6 +153,7 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
                 out / n,
                 workers=plan.workers,
                 latency=plan.latency,
+                inference=plan.inference,
                 videos=2,
                 record=False,
             ),
@@ -212,14 +214,14 @@ def record_and_merge(out: Path, seed: int, demos: int = 3) -> None:
     plot_preview(store, out / "recorded_preview.png", pick_episodes(store, demos))
 
 
-def run_demo(out: str | Path, seed: int = 0, workers: int = 2) -> int:
+def run_demo(out: str | Path, seed: int = 0, workers: int = 2, inference: str | None = None) -> int:
     """`hannes demo`: the whole pipeline at a size that runs in ~20 minutes on 2 cores."""
     from dataclasses import replace
 
     out = Path(out)
     start = time.perf_counter()
     Stages(out).run("record", out / "recorded.zarr", lambda: record_and_merge(out, seed))
-    run_pipeline(replace(DEMO_PLAN, seed=seed, workers=workers), out)
+    run_pipeline(replace(DEMO_PLAN, seed=seed, workers=workers, inference=inference), out)
     from .validate import format_summary
 
     validation = json.loads((out / "validate" / "errors.json").read_text())

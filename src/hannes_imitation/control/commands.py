@@ -69,7 +69,10 @@ def _cmd_deploy(args) -> int:
     from .session import run_session
     from .trial_store import TrialStore
 
-    runner = DiffusionPolicyRunner.from_checkpoint(args.checkpoint, seed=args.seed)
+    runner = DiffusionPolicyRunner.from_checkpoint(
+        args.checkpoint, seed=args.seed, inference=args.inference
+    )
+    print(f"inference path: {runner.inference}")
     device = _device(args, raw_frames=args.raw_frames, keys_default="enter", end_after=0.5)
     warm = warm_up(runner, device)
     print(f"warm-up: policy {warm['policy_ms']:.1f} ms, camera {warm['camera_ms']:.1f} ms per call")
@@ -132,6 +135,7 @@ def _cmd_eval(args) -> int:
         videos=args.videos,
         record=not args.no_record,
         objects_file=args.objects_file,
+        inference=args.inference,
     )
     print(Path(args.out, "results.md").read_text())
     return 0 if report["table"]["overall"]["trials"] else 2
@@ -157,6 +161,19 @@ def _add_device_args(parser, default_objects: str) -> None:
     parser.add_argument("--latency", default=None, help="sim: none, measured, or seconds")
 
 
+def add_inference_arg(parser) -> None:
+    """`--inference`, shared by eval, deploy and demo."""
+    from .policies import INFERENCE_MODES
+
+    parser.add_argument(
+        "--inference",
+        choices=INFERENCE_MODES,
+        default=None,
+        help="a checkpoint's inference path: fast (bf16 encoder), exact (fp32, eager's actions) "
+        "or eager (default: fast where its accuracy check on the checkpoint passes, else exact)",
+    )
+
+
 def register(commands) -> None:
     from ..evaluate import DEFAULT_SEED
 
@@ -172,6 +189,7 @@ def register(commands) -> None:
     deploy.add_argument("--trials", type=int, default=10)
     deploy.add_argument("--out", required=True, help="folder for the trial store")
     deploy.add_argument("--raw-frames", action="store_true", help="also store 640x480 frames")
+    add_inference_arg(deploy)
     deploy.set_defaults(func=_cmd_deploy)
 
     ev = commands.add_parser("eval", help="closed-loop success in the simulation (Tables II-IV)")
@@ -195,5 +213,6 @@ def register(commands) -> None:
     ev.add_argument("--latency", default=None, help="none, measured, or seconds of inference")
     ev.add_argument("--videos", type=int, default=2, help="trials to film (palm + external)")
     ev.add_argument("--no-record", action="store_true", help="skip the trial store")
+    add_inference_arg(ev)
     ev.add_argument("--out", required=True)
     ev.set_defaults(func=_cmd_eval)

@@ -246,7 +246,7 @@ class Controller:
                     return end or "stopped by the user"
                 frame = self.camera.read()
                 state = self.prosthesis.read()
-                history.add_frame(frame)
+                new_frame = history.add_frame(frame)
                 history.add_state(state.time, state.encoders)
                 faults = sensor_faults(
                     now,
@@ -260,6 +260,8 @@ class Controller:
                 else:
                     plan = self._replan(now, history, inference, plan, faults, result, delays)
                     proposed = plan.action_at(now) if plan is not None else None
+                    if new_frame:  # after the request: a request encodes its newest frame
+                        inference.observe(frame)
                 overrides = self.user.overrides(now, safety.last)
                 if wrist_only and HAND_INDEX not in overrides:
                     overrides[HAND_INDEX] = float(safety.last[HAND_INDEX])

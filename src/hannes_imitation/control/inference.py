@@ -1,10 +1,15 @@
 """Running a policy beside the control loop, and which action of a chunk belongs to now.
 
 `ThreadedInference` (the device) predicts in a worker thread, so commands keep flowing at 20 Hz
-while the policy thinks. `InlineInference` (the simulation) predicts at once, and can make the
-chunk available only after the inference time has passed on the simulation's clock, so the world
-keeps moving while the policy thinks and the effect of latency shows, deterministically when the
-latency is given. Both report a policy's exception at the next `poll`.
+while the policy thinks; it also encodes each new frame there (`observe`) between requests.
+`InlineInference` (the simulation) predicts at once, and can make the chunk available only after
+the inference time has passed on the simulation's clock, so the world keeps moving while the
+policy thinks and the effect of latency shows, deterministically when the latency is given.
+Both report a policy's exception at the next `poll`.
+
+A policy with an `observe(frame)` method (the Diffusion Policy on a `FastPolicy` path) is shown
+every new frame after the tick's request, so a request encodes only its newest frame; that
+encoding is not part of the measured inference time of a later request.
 """
 
 from __future__ import annotations
@@ -12,12 +17,15 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..device import CONTROL_PERIOD_S
-from .interfaces import ActionChunk, Policy, PolicyObservation
+from .interfaces import ActionChunk, Frame, Policy, PolicyObservation
+
+PENDING_FRAMES = 4  # frames waiting to be observed by the worker; older ones are dropped
 
 
 class PolicyFailed(Exception):
@@ -70,6 +78,16 @@ class InlineInference:
         self._result: Result | None = None
         self._error: BaseException | None = None
         self.started: float | None = None  # clock time of the request in flight
+        self._observe = getattr(policy, "observe", None)
+
+    def observe(self, frame: Frame) -> None:
+        """Show the policy a new frame now (not charged as inference latency)."""
+        if self._observe is None:
+            return
+        try:
+            self._observe(frame)
+        except Exception as exc:
+            self._error = exc
 
     def submit(self, observation: PolicyObservation, now: float) -> None:
         begin = time.perf_counter()
@@ -109,6 +127,8 @@ class ThreadedInference:
         self._result: Result | None = None
         self._error: BaseException | None = None
         self._closed = False
+        self._observe = getattr(policy, "observe", None)
+        self._frames: deque[Frame] = deque(maxlen=PENDING_FRAMES)
         self.started: float | None = None
         self._worker = threading.Thread(target=self._run, name="policy-inference", daemon=True)
         self._worker.start()
@@ -119,15 +139,30 @@ class ThreadedInference:
             self.started = now
             self._request.notify()
 
+    def observe(self, frame: Frame) -> None:
+        """Queue a new frame for the worker, which encodes it when no request is waiting."""
+        if self._observe is None:
+            return
+        with self._lock:
+            self._frames.append(frame)
+            self._request.notify()
+
     def _run(self) -> None:
         while True:
             with self._lock:
-                while self._pending is None and not self._closed:
+                while self._pending is None and not self._frames and not self._closed:
                     self._request.wait()
                 if self._closed:
                     return
-                observation, requested = self._pending
-                self._pending = None
+                if self._pending is None:
+                    frame = self._frames.popleft()
+                    observation = None
+                else:
+                    observation, requested = self._pending
+                    self._pending = None
+            if observation is None:
+                self._observe_frame(frame)
+                continue
             begin = time.perf_counter()
             try:
                 chunk = self.policy.predict(observation)
@@ -140,6 +175,13 @@ class ThreadedInference:
                 self._result = Result(
                     chunk, observation.time, requested, self.clock.now(), measured
                 )
+
+    def _observe_frame(self, frame: Frame) -> None:
+        try:
+            self._observe(frame)
+        except Exception as exc:
+            with self._lock:
+                self._error = exc
 
     def poll(self, now: float) -> Result | None:
         with self._lock:
