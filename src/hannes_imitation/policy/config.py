@@ -15,11 +15,11 @@ from typing import Any
 
 from ..device import CAMERA
 from ..errors import HannesError
+from .precision import PRECISIONS
 
 VISION_NORMS = ("group", "batch")
 IMAGE_NORMS = ("imagenet", "authors")  # "authors": [-1, 1] then ImageNet (their checkpoints)
 SAMPLERS = ("ddpm", "ddim")
-PRECISIONS = ("no", "bf16")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
 PREDICTION_TYPES = ("epsilon", "sample")
 
@@ -60,7 +60,9 @@ class PolicyConfig:
     seed: int = 0
     ema: bool = False
     ema_power: float = 0.75
-    mixed_precision: str = "no"
+    # "auto": bf16 autocast where the hardware has native bf16, else fp32 ("no"); a run saves
+    # the resolved value (policy.precision)
+    mixed_precision: str = "auto"
     grad_clip: float | None = None
     num_workers: int = 4
 
