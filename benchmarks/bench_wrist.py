@@ -3,9 +3,12 @@ wrist alone (naive), turn it to the opposite preset (wrong-wrist) or send random
 all 20 objects x 3 scenarios, through `hannes eval` (controller, safety filter, palm camera).
 
 Each policy's evaluation is kept under OUT/POLICY/ and reused when present, so an interrupted
-run continues where it stopped. Writes benchmarks/results/wrist.md and a bar figure.
+run continues where it stopped. `--reuse` takes a policy's trials from a `hannes reproduce`
+folder instead, where its seen and unseen evaluations exist (the same trial seeds, so the same
+trials). Writes benchmarks/results/wrist.md and a bar figure.
 
     .venv/bin/python benchmarks/bench_wrist.py [--trials 10] [--workers 2] [--out runs/wrist]
+        [--reuse runs/reproduce]
 """
 
 from __future__ import annotations
@@ -39,7 +42,25 @@ def _rate(trials: list[dict]) -> str:
     return f"{100 * won / len(trials):.0f} % ({won}/{len(trials)})" if trials else "–"
 
 
-def _run(policy: str, trials: int, workers: int, out: Path) -> dict:
+def _from_reproduce(policy: str, folder: Path) -> dict | None:
+    """`policy`'s seen and unseen evaluations of a reproduce folder as one report."""
+    name = policy.replace("-", "_")
+    parts = [folder / f"{name}_{s}" / "results.json" for s in ("seen", "unseen")]
+    if not all(p.exists() for p in parts):
+        return None
+    seen, unseen = (json.loads(p.read_text()) for p in parts)
+    timings = json.loads((folder / "timings.json").read_text())
+    wall = [timings.get(f"eval {name}_{s}") for s in ("seen", "unseen")]
+    return {
+        "trials": seen["trials"] + unseen["trials"],
+        "trials_per_cell": seen["trials_per_cell"],
+        "wall_s": sum(wall) if all(wall) else None,
+    }
+
+
+def _run(policy: str, trials: int, workers: int, out: Path, reuse: Path | None) -> dict:
+    if reuse is not None and (report := _from_reproduce(policy, reuse)) is not None:
+        return report
     folder = out / policy
     if (folder / "results.json").exists():
         return json.loads((folder / "results.json").read_text())
@@ -105,12 +126,13 @@ def main() -> None:
     parser.add_argument("--policies", default=",".join(POLICIES))
     parser.add_argument("--out", default="runs/wrist")
     parser.add_argument("--results", default="benchmarks/results/wrist.md")
+    parser.add_argument("--reuse", type=Path, help="a `hannes reproduce` folder to reuse")
     args = parser.parse_args()
     out = Path(args.out)
     reports = {}
     for policy in args.policies.split(","):
         n = args.random_trials or args.trials if policy == "random" else args.trials
-        reports[policy] = _run(policy, n, args.workers, out)
+        reports[policy] = _run(policy, n, args.workers, out, args.reuse)
     lines = [
         f"# Does the wrist matter? ({platform.machine()}, {time.strftime('%Y-%m-%d')})",
         "",
@@ -119,6 +141,7 @@ def main() -> None:
         f"objects other than {', '.join(ROUND_OBJECTS)}. Command: "
         f"`.venv/bin/python benchmarks/bench_wrist.py --trials {args.trials}"
         + (f" --random-trials {args.random_trials}" if args.random_trials else "")
+        + (f" --reuse {args.reuse}" if args.reuse else "")
         + "`.",
         "",
         "| policy | trials/cell | overall | elongated | round | "

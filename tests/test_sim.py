@@ -12,7 +12,6 @@ from hannes_imitation.device import (
     CAMERA,
     WRIST_PS_DEG_PER_S_PER_UNIT,
     wrist_fe_deg,
-    wrist_fe_units,
 )
 from hannes_imitation.errors import HannesError
 from hannes_imitation.sim.collect import collect
@@ -64,29 +63,26 @@ def test_hand_encoder_follows_the_motor_in_free_air(free_sim):
 
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("object_name", ["013_apple", "004_sugar_box", "035_power_drill"])
-def test_palm_camera_sees_the_object_from_the_start_with_the_wrist_at_the_grasp_pose(
-    scenario, object_name
-):
-    """The wrist starts in a random configuration (it may look away); turned to the grasp pose,
-    the palm camera sees the object already from the start of the approach."""
+def test_palm_camera_sees_the_object_at_the_start_though_the_wrist_is_wrong(scenario, object_name):
+    """The wrist starts 30-80 degrees off the planned P/S, and the user aims the palm camera at
+    the object all the same: the first frame shows the object."""
     for seed in range(2):
         sim = GraspSim(scenario, object_name, seed, camera=False)
-        sim.initial_wrist = (sim.plan.ps_rad, wrist_fe_units(np.degrees(sim.plan.fe_rad)))
-        sim.reset()
+        offset = abs(np.degrees(sim.initial_wrist[0] - sim.plan.ps_rad))
         mask = sim.object_mask(width=160, height=120)
         sim.close()
-        assert mask.mean() > 0.003, (scenario, object_name, seed)
+        assert 30 <= offset <= 80, (scenario, object_name, seed, offset)
+        assert mask.mean() > 0.01, (scenario, object_name, seed)
 
 
 @pytest.mark.parametrize("object_name, seed", [("017_orange", 1), ("056_tennis_ball", 2)])
 def test_palm_camera_has_the_real_intrinsics(object_name, seed):
-    """A ball's silhouette is centred where the real camera's pinhole model projects its centre
-    (seeds where the ball is well inside the frame)."""
+    """A ball's silhouette is centred where the real camera's pinhole model projects its centre,
+    with the ball far off the image centre (the user aims at it; the wrist then pans the view),
+    where a wrong focal length would show. The scans are not perfect spheres: 3 pixels."""
     sim = GraspSim("table", object_name, seed, camera=False)
-    sim.initial_wrist = (sim.plan.ps_rad, wrist_fe_units(np.degrees(sim.plan.fe_rad)))
-    sim.reset()
-    for _ in range(10):  # early in the approach, the ball at rest
-        sim.step(np.array([0.0, sim.fe_setpoint, 0.0]))
+    for _ in range(10):  # early in the approach, the ball at rest, the wrist panning the view
+        sim.step(np.array([0.0, sim.fe_setpoint, 15.0]))
     mask = sim.object_mask()
     camera = sim.model.cam("palm_camera").id
     centre = sim.data.xpos[sim._object] + np.array([0, 0, sim.scene.half_extents[2]])
@@ -96,8 +92,8 @@ def test_palm_camera_has_the_real_intrinsics(object_name, seed):
     v = CAMERA.cy - CAMERA.fy * local[1] / depth
     rows, cols = np.nonzero(mask)
     sim.close()
-    assert 0.05 < depth < 0.6 and len(rows) > 200
-    assert cols.mean() == pytest.approx(u, abs=1.5) and rows.mean() == pytest.approx(v, abs=1.5)
+    assert 0.05 < depth < 0.6 and len(rows) > 200 and abs(u - CAMERA.cx) > 200
+    assert cols.mean() == pytest.approx(u, abs=3) and rows.mean() == pytest.approx(v, abs=3)
 
 
 def test_same_seed_same_trial():
