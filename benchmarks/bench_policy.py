@@ -1,11 +1,15 @@
-"""Policy benchmark at the paper's configuration, eager fp32: inference latency (batch 1),
-training samples/s streaming from a store, and peak memory. Prints figures; asserts nothing.
+"""Policy benchmark at the paper's configuration: eager inference latency (batch 1), training
+samples/s reading a store as `hannes train` does, and peak memory. Prints figures; asserts
+nothing.
 
-The store is synthetic and of the paper's size (450 episodes) unless --store names one, so
-peak RSS shows that training windows stream from disk instead of loading the store.
+The store is synthetic and of the paper's size (450 episodes) unless --store names one. Its
+frames are decoded once into RAM when they fit (as `hannes train` does), else streamed from disk
+(--stream forces that); peak RSS includes the decoded frames. --precision auto is `hannes
+train`'s default (bf16 where the hardware has native bf16, else fp32).
 
     .venv/bin/python benchmarks/bench_policy.py [--episodes 450] [--steps 80] [--store PATH]
         [--batch-size 256] [--train-steps 5] [--latency-runs 30] [--device cpu]
+        [--precision auto|no|bf16] [--stream]
 """
 
 from __future__ import annotations
@@ -23,11 +27,17 @@ from tqdm import tqdm
 
 from hannes_imitation.bench import time_calls, training_rate
 from hannes_imitation.data.store import DatasetStore, StoreWriter
-from hannes_imitation.data.windows import WindowDataset, episode_windows
+from hannes_imitation.data.windows import (
+    BatchWindows,
+    WindowDataset,
+    episode_windows,
+    frames_in_memory,
+)
 from hannes_imitation.device import CAMERA
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.diffusion import DiffusionPolicy
 from hannes_imitation.policy.normalizer import fit_normalizer
+from hannes_imitation.policy.precision import PRECISIONS, resolve_precision
 
 
 def build_store(path: Path, episodes: int, steps: int) -> Path:
@@ -88,6 +98,8 @@ def main() -> None:
     parser.add_argument("--latency-runs", type=int, default=30)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", choices=PRECISIONS, default="auto")
+    parser.add_argument("--stream", action="store_true", help="stream frames from disk")
     args = parser.parse_args()
     device = torch.device(args.device)
     config = PolicyConfig(batch_size=args.batch_size, num_workers=args.workers)
@@ -121,16 +133,27 @@ def main() -> None:
         windows = episode_windows(
             store, episodes, config.obs_steps, config.horizon, config.action_steps
         )
-        data = WindowDataset(store_path, windows, config.obs_steps, config.horizon)
-        loader = DataLoader(
-            data, batch_size=config.batch_size, shuffle=True, num_workers=config.num_workers
-        )
+        frames = None if args.stream else frames_in_memory(store)
+        if frames is not None:
+            data = BatchWindows(frames, store, windows, config.obs_steps, config.horizon)
+            loader = DataLoader(
+                data, batch_size=config.batch_size, shuffle=True, collate_fn=BatchWindows.collate
+            )
+            source = f"frames in RAM ({frames.nbytes / 2**20:.0f} MiB, decoded once)"
+        else:
+            data = WindowDataset(store_path, windows, config.obs_steps, config.horizon)
+            loader = DataLoader(
+                data, batch_size=config.batch_size, shuffle=True, num_workers=config.num_workers
+            )
+            source = f"frames streamed from disk ({config.num_workers} loader worker(s))"
         batches = iter(loader)
-        rate = training_rate(policy, batches, args.train_steps, device)
+        precision = resolve_precision(args.precision, device)
+        rate = training_rate(policy, batches, args.train_steps, device, precision)
         del batches  # stops the loader workers, so their peak RSS is counted below
         print(
             f"training: {rate:.1f} samples/s (batch {config.batch_size}, "
-            f"{len(windows):,} windows = {len(windows) / rate / 60:.1f} min per epoch)"
+            f"{'bf16' if precision == 'bf16' else 'fp32'}, {source}; {len(windows):,} "
+            f"windows = {len(windows) / rate / 60:.1f} min per epoch)"
         )
         own, child = peak_rss_mib()
         print(

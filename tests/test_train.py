@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 
 import pytest
 import torch
@@ -16,6 +17,7 @@ from hannes_imitation.cli import main
 from hannes_imitation.errors import HannesError
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.policy.config import PolicyConfig
+from hannes_imitation.policy.precision import resolve_precision
 from hannes_imitation.train import (
     BEST,
     HISTORY_FILE,
@@ -47,7 +49,11 @@ def test_training_reduces_the_loss_and_writes_the_run(store, tmp_path):
     split = json.loads((tmp_path / "run" / SPLIT_FILE).read_text())
     assert len(split["val"]) == 1 and len(split["train"]) == 4
     policy = load_policy(tmp_path / "run" / BEST)
-    assert policy.config == config
+    # "auto" is saved resolved for this machine, so --resume continues in the same arithmetic
+    auto = resolve_precision("auto", "cpu")
+    assert policy.config == replace(config, mixed_precision=auto)
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["mixed_precision"] == auto
     assert (tmp_path / "run" / "tensorboard").is_dir()
     lines = (tmp_path / "run" / "history.jsonl").read_text().splitlines()
     assert [json.loads(line)["epoch"] for line in lines] == [1, 2, 3, 4, 5, 6]
@@ -148,6 +154,7 @@ from accelerate import PartialState
 from accelerate.utils import gather_object
 import hannes_imitation.train as t
 from hannes_imitation.policy.config import PolicyConfig
+from hannes_imitation.policy.precision import resolve_precision
 from hannes_imitation.train import train
 
 modules, make = [], t._loss_module  # to compare the processes' weights after training
@@ -237,3 +244,13 @@ def test_missing_policy_packages_give_a_clear_message(monkeypatch, tmp_path, cap
     monkeypatch.setattr("hannes_imitation.train.POLICY_MODULES", ("torch", "no_such_module_xyz"))
     assert main(["train", "--dataset", "x", "--out", str(tmp_path / "run")]) == 2
     assert "needs the policy extra (no_such_module_xyz missing)" in capsys.readouterr().err
+
+
+def test_auto_precision_is_bf16_only_with_native_bf16(monkeypatch):
+    from hannes_imitation.policy import precision
+
+    monkeypatch.setattr(precision, "cpu_has_native_bf16", lambda: False)
+    assert resolve_precision("auto", "cpu") == "no"
+    monkeypatch.setattr(precision, "cpu_has_native_bf16", lambda: True)
+    assert resolve_precision("auto", torch.device("cpu")) == "bf16"
+    assert resolve_precision("no", "cpu") == "no" and resolve_precision("bf16", "cpu") == "bf16"

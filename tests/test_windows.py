@@ -7,11 +7,13 @@ import pytest
 
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.data.windows import (
+    BatchWindows,
     EpisodeSplit,
     WindowDataset,
     dataset_fingerprint,
     episode_identities,
     episode_windows,
+    frames_in_memory,
     split_episodes,
     window_starts,
 )
@@ -85,3 +87,24 @@ def test_saved_split_is_found_again_in_a_reordered_store(tmp_path):
 def test_split_needs_two_episodes():
     with pytest.raises(HannesError, match="at least 2"):
         split_episodes(["only"], 0.2, 0)
+
+
+def test_batches_from_frames_in_memory_equal_the_streamed_windows(tmp_path):
+    """`BatchWindows` (one gather per batch from the decoded frames) gives `WindowDataset`'s
+    items, in the channels-last layout; frames over the memory budget are not decoded."""
+    import torch
+
+    store = DatasetStore(write_tiny_store(tmp_path / "s.zarr", n_episodes=3, length=10))
+    windows = episode_windows(store, [0, 2], 2, 8, 4)
+    streamed = WindowDataset(store.path, windows, obs_steps=2, horizon=8)
+    frames = frames_in_memory(store)
+    assert frames.shape == (store.n_steps, 96, 128, 3)
+    batched = BatchWindows(frames, store, windows, obs_steps=2, horizon=8)
+    indices = [len(windows) - 1, 0, 5, 5]
+    batch = batched.__getitems__(indices)
+    assert batch["images"].flatten(0, 1).is_contiguous(memory_format=torch.channels_last)
+    for row, index in enumerate(indices):
+        item = streamed[index]
+        for key in ("images", "encoders", "actions"):
+            np.testing.assert_array_equal(batch[key][row].numpy(), item[key].numpy())
+    assert frames_in_memory(store, max_bytes=frames.nbytes - 1) is None

@@ -10,6 +10,10 @@ configuration's batch size. Two latencies per fast path:
 - "newest": the previous frame was encoded when it arrived (`observe`), so the call encodes the
   newest frame only; this is the latency a control loop that observes every frame sees.
 
+Training rows: fp32 and bf16 autocast (the two precisions `mixed_precision=auto` chooses
+between), encoder channels-last as `hannes train` runs it; bf16 is fast only where the hardware
+has native bf16 (AMX, AVX-512 BF16, a recent GPU), which the report's machine line says.
+
 This is a benchmark, not a test: it asserts nothing (the tests check correctness).
 """
 
@@ -28,6 +32,7 @@ from typing import Any
 from .errors import HannesError
 
 DEFAULT_RUNS = 200
+PRECISION_NAMES = {"no": "fp32", "bf16": "bf16"}
 ROW_BUDGET_S = 30.0  # a slow path stops after this long (and at least 20 calls)
 EXPORT_FORMATS = ("onnx",)  # kept here so that the CLI needs no torch to list them
 
@@ -82,11 +87,17 @@ def time_calls(
     return np.array(times) * 1000.0
 
 
-def training_rate(policy, batches: Iterator[dict], steps: int, device) -> float:
-    """Samples/s of full training steps (loss, backward, AdamW), after one warm-up step."""
+def training_rate(
+    policy, batches: Iterator[dict], steps: int, device, precision: str = "no"
+) -> float:
+    """Samples/s of full training steps (loss, backward, AdamW) as `hannes train` runs them
+    (encoder channels-last, `precision` "no" or "bf16" autocast), after one warm-up step."""
     import torch
 
+    from .policy.precision import autocast
+
     config = policy.config
+    policy.vision.to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(
         policy.parameters(), lr=config.lr, weight_decay=config.weight_decay
     )
@@ -98,7 +109,8 @@ def training_rate(policy, batches: Iterator[dict], steps: int, device) -> float:
             if device.type == "cuda":
                 torch.cuda.synchronize()
             t0 = time.perf_counter()
-        loss = policy.loss(*(batch[k].to(device) for k in ("images", "encoders", "actions")))
+        with autocast(precision, device):
+            loss = policy.loss(*(batch[k].to(device) for k in ("images", "encoders", "actions")))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -128,7 +140,7 @@ def random_policy(config=None, seed: int = 0):
     return DiffusionPolicy(config or PolicyConfig(), normalizer).eval()
 
 
-def _observations(policy, count: int, seed: int, device="cpu"):
+def observations(policy, count: int, seed: int, device="cpu"):
     """`count` + 1 distinct frames and count encoder readings: observation i is frames
     (i, i + 1), so consecutive observations share a frame, as in a control loop."""
     import torch
@@ -199,13 +211,13 @@ def _paths(policy, threads: int, log: Callable[[str], None]) -> tuple[list[_Path
         log("no C++ compiler: the C++ loop paths are skipped")
     if torch.cuda.is_available():
         gpu = copy.deepcopy(policy).cuda().eval()
-        add("eager fp32: DiffusionPolicy", lambda: _EagerRunner(gpu), "cuda")
+        add("eager fp32: DiffusionPolicy", lambda: EagerRunner(gpu), "cuda")
         add("exact: FastPolicy fp32, CUDA graphs", lambda: FastPolicy(gpu, "exact"), "cuda")
         add("fast: FastPolicy bf16, CUDA graphs", lambda: FastPolicy(gpu, "fast"), "cuda")
     return paths, setup
 
 
-def _latency(runner, frames, encoders, to, runs, newest, device, sync):
+def latency_ms(runner, frames, encoders, to, runs, newest, device, sync):
     """Milliseconds per predict on observation i = frames (i, i + 1); with `newest`, frame i
     was observed (untimed) before the call, as a control loop observes each arriving frame."""
     import torch
@@ -224,7 +236,7 @@ def _latency(runner, frames, encoders, to, runs, newest, device, sync):
     )
 
 
-class _EagerRunner:
+class EagerRunner:
     """DiffusionPolicy.predict with the runner interface (no frame cache)."""
 
     def __init__(self, policy):
@@ -249,6 +261,7 @@ def run_bench(
     import torch
 
     from .device import DOFS
+    from .policy.precision import cpu_has_native_bf16, resolve_precision
 
     torch.set_num_threads(threads)
     load_before = _load()
@@ -260,13 +273,13 @@ def run_bench(
         policy, source = random_policy(), "random weights (seed 0), paper configuration"
     config, to = policy.config, policy.config.obs_steps
     paths, setup = _paths(policy, threads, log)
-    paths.insert(0, _Path("eager fp32: DiffusionPolicy", _EagerRunner(policy), "cpu"))
+    paths.insert(0, _Path("eager fp32: DiffusionPolicy", EagerRunner(policy), "cpu"))
     ranges = torch.tensor([d.high - d.low for d in DOFS])
     normalize = policy.normalizer.action.normalize
 
     # Deviation from the eager path on the same device, same observations, same generator
     # seeds (a CUDA generator draws other numbers than a CPU one, hence one reference each).
-    frames, encoders = _observations(policy, deviation_samples, seed=1)
+    frames, encoders = observations(policy, deviation_samples, seed=1)
     references: dict[str, list] = {}
     for path in paths:
         if path.device not in references:
@@ -292,10 +305,10 @@ def run_bench(
             worst_pct = max(worst_pct, float(((out - ref).abs() / ranges).max()) * 100)
             worst_norm = max(worst_norm, float((normalize(out) - normalize(ref)).abs().max()))
         sync = torch.cuda.synchronize if dev == "cuda" else None
-        fr, enc = _observations(policy, runs + 8, seed=2, device=dev)
-        cached = (False,) if isinstance(runner, _EagerRunner) else (False, True)
+        fr, enc = observations(policy, runs + 8, seed=2, device=dev)
+        cached = (False,) if isinstance(runner, EagerRunner) else (False, True)
         for newest in cached:
-            ms = _latency(runner, fr, enc, to, runs, newest, dev, sync)
+            ms = latency_ms(runner, fr, enc, to, runs, newest, dev, sync)
             row = {
                 "path": path.name,
                 "device": dev,
@@ -323,23 +336,26 @@ def run_bench(
         if torch.cuda.is_available():
             devices.append(torch.device("cuda"))
         for device in devices:
-            model = copy.deepcopy(policy).to(device)
-            log(f"training: {train_steps} steps at batch {config.batch_size} on {device}...")
-            rate = training_rate(
-                model, _synthetic_batches(policy, config.batch_size), train_steps, device
-            )
-            training.append(
-                {
-                    "device": device.type,
-                    "batch_size": config.batch_size,
-                    "precision": "fp32",
-                    "samples_per_s": rate,
-                }
-            )
+            for precision in ("no", "bf16"):
+                model = copy.deepcopy(policy).to(device)
+                name = PRECISION_NAMES[precision]
+                log(f"training: {train_steps} steps at batch {config.batch_size}, {name}...")
+                batches = synthetic_batches(policy, config.batch_size)
+                rate = training_rate(model, batches, train_steps, device, precision)
+                training.append(
+                    {
+                        "device": device.type,
+                        "batch_size": config.batch_size,
+                        "precision": name,
+                        "auto": resolve_precision("auto", device) == precision,
+                        "samples_per_s": rate,
+                    }
+                )
     return {
         "machine": {
             "cpu": _cpu_name(),
             "cores": os.cpu_count(),
+            "native_bf16": cpu_has_native_bf16(),
             "threads": threads,
             "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
             "torch": torch.__version__,
@@ -360,7 +376,7 @@ def run_bench(
     }
 
 
-def _synthetic_batches(policy, batch_size: int) -> Iterator[dict]:
+def synthetic_batches(policy, batch_size: int) -> Iterator[dict]:
     """One random training batch of the camera's image size, repeated (compute speed only)."""
     import torch
 
@@ -394,6 +410,7 @@ def format_report(report: dict[str, Any]) -> str:
         f"policy: {p['source']}; images {p['image_shape'][0]}x{p['image_shape'][1]}, "
         f"{p['steps']} {p['sampler'].upper()} steps, batch 1",
         f"machine: {m['cpu']}, {m['cores']} cores, {m['threads']} threads"
+        + (", native bf16" if m.get("native_bf16") else ", no native bf16 (no AMX/AVX512-BF16)")
         + (f", GPU {m['gpu']}" if m["gpu"] else ", no GPU")
         + f"; torch {m['torch']}, onnxruntime {m['onnxruntime'] or '-'}; load average "
         f"{_fmt_load(m['load_average_before'])} before, {_fmt_load(m['load_average_after'])} after",
@@ -419,7 +436,8 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"setup: {name}: {seconds:.1f} s")
     for t in report["training"]:
         lines.append(
-            f"training ({t['device']}, batch {t['batch_size']}, {t['precision']}): "
+            f"training ({t['device']}, batch {t['batch_size']}, {t['precision']}"
+            f"{', what auto picks here' if t.get('auto') else ''}): "
             f"{t['samples_per_s']:.1f} samples/s"
         )
     return "\n".join(lines)

@@ -23,6 +23,12 @@ process per GPU, or ``--cpu``) the run is data-parallel:
   with another number the main process restores its own and the others are re-seeded from
   (seed, rank, epoch), which is deterministic but not the uninterrupted run.
 
+Speed: ``mixed_precision=auto`` (the default) trains in bf16 autocast where the hardware has
+native bf16 and in fp32 elsewhere (`policy.precision`); a new run saves the resolved value in
+its config, so ``--resume`` continues in the same arithmetic. The ResNet-18 trains channels-last.
+The store's frames are decoded once into one uint8 array in RAM when they fit
+(`data.windows.frames_in_memory`), and batches are gathered from it by array indexing.
+
 torch and accelerate are imported inside the functions so that the rest of the CLI runs without.
 """
 
@@ -174,6 +180,16 @@ class _Run:
                 )
         self._identities, self._dataset = identities, dataset
         self.normalizer = fit_normalizer(self.store, self.split.train)
+        self.frames = None  # the store's frames in RAM, decoded on the first loader
+
+    def resolve_precision(self, device) -> None:
+        """A new run's "auto" precision decided for `device`, before the config is written."""
+        from dataclasses import replace
+
+        from .policy.precision import resolve_precision
+
+        resolved = resolve_precision(self.config.mixed_precision, device)
+        self.config = replace(self.config, mixed_precision=resolved)
 
     def write(self) -> None:
         """Create a new run's folder (the main process, once every process has checked it)."""
@@ -184,13 +200,23 @@ class _Run:
         (self.dir / RUN_FILE).write_text(json.dumps(run_info, indent=2))
 
     def loader(self, part: str, shuffle_seed: int | None):
+        """Batches of one side. Frames in RAM: gathered a batch at a time in this process (no
+        workers: there is nothing left to overlap); otherwise streamed by `num_workers`."""
         import torch
         from torch.utils.data import DataLoader
 
-        from .data.windows import WindowDataset
+        from .data.windows import BatchWindows, WindowDataset, frames_in_memory
 
         c = self.config
-        data = WindowDataset(self.store.path, self.windows[part], c.obs_steps, c.horizon)
+        if self.frames is None:
+            decoded = frames_in_memory(self.store)
+            self.frames = decoded if decoded is not None else False
+        if self.frames is not False:
+            data = BatchWindows(self.frames, self.store, self.windows[part], c.obs_steps, c.horizon)
+            workers, collate = 0, BatchWindows.collate
+        else:
+            data = WindowDataset(self.store.path, self.windows[part], c.obs_steps, c.horizon)
+            workers, collate = c.num_workers, None
         sampler = None
         if shuffle_seed is not None:
             data, sampler = _Numbered(data), _EpochPermutation(len(data), shuffle_seed)
@@ -198,8 +224,9 @@ class _Run:
             data,
             batch_size=c.batch_size,
             sampler=sampler,
-            num_workers=c.num_workers,
-            persistent_workers=c.num_workers > 0,
+            num_workers=workers,
+            persistent_workers=workers > 0,
+            collate_fn=collate,
             generator=torch.Generator().manual_seed(c.seed),  # keeps the global RNG untouched
             pin_memory=torch.cuda.is_available(),
         )
@@ -226,16 +253,24 @@ class _EpochPermutation:
 
 class _Numbered:
     """A dataset whose items also carry their index: the loop counts the windows it trained on
-    (all processes together), which shows that the processes' shards are disjoint."""
+    (all processes together), which shows that the processes' shards are disjoint. A batched
+    dataset (`__getitems__`) stays batched."""
 
     def __init__(self, data):
         self.data = data
+        if hasattr(data, "__getitems__"):
+            self.__getitems__ = self._getitems
 
     def __len__(self) -> int:
         return len(self.data)
 
     def __getitem__(self, index: int) -> dict:
         return {**self.data[index], "index": index}
+
+    def _getitems(self, indices: list[int]) -> dict:
+        import torch
+
+        return {**self.data.__getitems__(indices), "index": torch.tensor(indices)}
 
 
 def _loss_module(policy):
@@ -333,6 +368,7 @@ def train(
 
     from .policy.checkpoint import save_policy
     from .policy.diffusion import DiffusionPolicy
+    from .policy.precision import autocast as precision_autocast
 
     accelerator = accelerator or make_accelerator(device)
     main, rank, n_procs = (
@@ -341,6 +377,8 @@ def train(
         accelerator.num_processes,
     )
     run = _Run(dataset, Path(run_dir), config, resume)
+    if not resume:
+        run.resolve_precision(accelerator.device)
     c, dev = run.config, accelerator.device
     _check_accelerator(accelerator, device, c)
     accelerator.wait_for_everyone()  # every process has checked the folder before it is written
@@ -360,13 +398,14 @@ def train(
 
     torch.manual_seed(c.seed)
     policy = DiffusionPolicy(c, run.normalizer).to(dev)
+    policy.vision.to(memory_format=torch.channels_last)  # oneDNN/cuDNN's fast layout
     optimizer = torch.optim.AdamW(policy.parameters(), lr=c.lr, weight_decay=c.weight_decay)
     total_steps = steps_per_epoch * c.epochs
     lr_schedule = get_cosine_schedule_with_warmup(optimizer, c.warmup_steps, total_steps)
     ema = EMAModel(policy.parameters(), use_ema_warmup=True, power=c.ema_power) if c.ema else None
 
     def autocast():
-        return torch.autocast(dev.type, torch.bfloat16, enabled=c.mixed_precision == "bf16")
+        return precision_autocast(c.mixed_precision, dev)
 
     result = TrainResult(run.dir, 0)
     if resume:

@@ -6,6 +6,10 @@ start up to To-1 steps before the episode and end up to Ta-1 steps after it, the
 repeating the edge step, so every step of a short episode is trained on; an episode of length L
 gives L - (horizon - To - Ta + 2) windows (L - 3 at the paper's 2 / 8 / 4).
 
+Training reads windows one of two ways: `BatchWindows` gathers whole batches by array indexing
+from the store's frames decoded once into RAM (`frames_in_memory`, when they fit), and
+`WindowDataset` streams each window's frames from disk (a store too large for RAM).
+
 The split is keyed on each episode's content (label and low-dimensional arrays), not on its
 position in the store, so it is the same whatever order the episodes were written in (the
 authors' split followed the file system's listing order).
@@ -25,6 +29,10 @@ from torch.utils.data import Dataset
 from ..errors import HannesError
 from .schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY, LOWDIM_KEYS
 from .store import DatasetStore
+
+#: frames are decoded into RAM when they take at most this share of the available memory
+MEMORY_SHARE = 0.5
+DECODE_BLOCK = 4096  # steps decoded at a time (a few zarr chunks)
 
 
 def window_starts(length: int, obs_steps: int, horizon: int, action_steps: int) -> np.ndarray:
@@ -174,3 +182,92 @@ class WindowDataset(Dataset):
                 np.concatenate([self._lowdim[k][act_rows] for k in ACTION_KEYS], 1)
             ),
         }
+
+
+def available_memory() -> int | None:
+    """Bytes the kernel can still give (MemAvailable), or None where it does not say."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def frames_in_memory(store: DatasetStore, max_bytes: int | None = None) -> np.ndarray | None:
+    """All of the store's frames decoded into one (n_steps, H, W, 3) uint8 array, or None when
+    they would take more than `max_bytes` (default: `MEMORY_SHARE` of the available memory;
+    unknown: None, so the loader streams). Decoded once: no frame is decompressed per epoch."""
+    n = store.n_steps
+    first = store.read(IMAGE_KEY, 0, min(n, 1))
+    size = n * first[0].nbytes if n else 0
+    if max_bytes is None:
+        available = available_memory()
+        max_bytes = int(available * MEMORY_SHARE) if available is not None else -1
+    if size > max_bytes or n == 0:
+        return None
+    frames = np.empty((n, *first.shape[1:]), dtype=np.uint8)
+    for start in range(0, n, DECODE_BLOCK):
+        stop = min(start + DECODE_BLOCK, n)
+        frames[start:stop] = store.read(IMAGE_KEY, start, stop)
+    return frames
+
+
+def window_rows(store: DatasetStore, windows: np.ndarray, length: int, offset: int = 0):
+    """(N, length) store rows of every window's steps offset..offset+length, edge steps
+    repeated outside the episode (the padding of `WindowDataset._steps`), all at once."""
+    ends = np.asarray(store.episode_ends, dtype=np.int64)
+    starts = ends - store.episode_lengths.astype(np.int64)
+    windows = np.asarray(windows, dtype=np.int64).reshape(-1, 2)
+    episode, start = windows[:, 0], windows[:, 1]
+    steps = start[:, None] + offset + np.arange(length)[None]
+    last = (ends - starts)[episode][:, None] - 1
+    return starts[episode][:, None] + np.clip(steps, 0, last)
+
+
+class BatchWindows(Dataset):
+    """The windows of `WindowDataset`, gathered a batch at a time from frames in RAM: a batch is
+    three index operations on whole arrays (`__getitems__`), no per-window Python. Images come
+    as a (B, To, 3, H, W) view of channels-last frames, the layout the encoder trains in.
+
+    Use with a DataLoader whose `collate_fn` is `BatchWindows.collate` (batches are built
+    already), in the process that trains: the frames are one array, not copied per worker."""
+
+    def __init__(
+        self,
+        frames: np.ndarray,
+        store: DatasetStore,
+        windows: np.ndarray,
+        obs_steps: int,
+        horizon: int,
+    ):
+        self.frames = torch.from_numpy(frames)
+        self.obs_rows = torch.from_numpy(window_rows(store, windows, obs_steps))
+        self.act_rows = torch.from_numpy(window_rows(store, windows, horizon))
+        n = store.n_steps
+
+        def columns(keys):
+            return torch.from_numpy(np.concatenate([store.read(k, 0, n) for k in keys], 1))
+
+        self.encoders, self.actions = columns(ENCODER_KEYS), columns(ACTION_KEYS)
+
+    def __len__(self) -> int:
+        return len(self.obs_rows)
+
+    def __getitems__(self, indices) -> dict[str, torch.Tensor]:
+        index = torch.as_tensor(indices, dtype=torch.int64)
+        obs = self.obs_rows[index]
+        return {
+            "images": self.frames[obs].permute(0, 1, 4, 2, 3),
+            "encoders": self.encoders[obs],
+            "actions": self.actions[self.act_rows[index]],
+        }
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        return {k: v[0] for k, v in self.__getitems__([index]).items()}
+
+    @staticmethod
+    def collate(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The DataLoader's collate_fn: `__getitems__` gives the batch already."""
+        return batch
