@@ -144,6 +144,7 @@ class GraspSim:
         self._object_qvel = m.jnt_dofadr[m.body_jntadr[self._object]]
         palm = m.body("palm").id
         self._hand_bodies = {b for b in range(m.nbody) if self._in_subtree(b, palm)}
+        self._is_hand_body = np.isin(np.arange(m.nbody), list(self._hand_bodies))
         self._thumb_bodies = {b for b in self._hand_bodies if m.body(b).name.startswith("thumb")}
         self._finger_bodies = {b for b in self._hand_bodies if m.body(b).name.startswith("finger")}
         self._partner = m.body(PARTNER_HAND).mocapid[0] if self.scenario == "handover" else None
@@ -282,20 +283,22 @@ class GraspSim:
 
     def _object_contacts(self) -> tuple[set[int], float, float]:
         """Hand bodies touching the object, and the deepest penetration of the object into the
-        hand and into anything else."""
-        bodies, into_hand, into_other = set(), 0.0, 0.0
-        m, d = self.model, self.data
-        for c in d.contact[: d.ncon]:
-            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
-            if self._object not in (b1, b2):
-                continue
-            other = b2 if b1 == self._object else b1
-            if other in self._hand_bodies:
-                bodies.add(int(other))
-                into_hand = min(into_hand, c.dist)
-            else:
-                into_other = min(into_other, c.dist)
-        return bodies, into_hand, into_other
+        hand and into anything else. Runs after every physics step, so on arrays, not per
+        contact in Python."""
+        d = self.data
+        if d.ncon == 0:
+            return set(), 0.0, 0.0
+        contacts = d.contact
+        b1, b2 = self.model.geom_bodyid[contacts.geom1], self.model.geom_bodyid[contacts.geom2]
+        mine = (b1 == self._object) | (b2 == self._object)
+        if not mine.any():
+            return set(), 0.0, 0.0
+        other = np.where(b1 == self._object, b2, b1)[mine]
+        dist = contacts.dist[mine]
+        hand = self._is_hand_body[other]
+        into_hand = min(0.0, dist[hand].min()) if hand.any() else 0.0
+        into_other = min(0.0, dist[~hand].min()) if not hand.all() else 0.0
+        return set(other[hand].tolist()), float(into_hand), float(into_other)
 
     def grips_object(self) -> bool:
         """The object is touched from opposing sides: by the thumb and a finger, or by the palm
