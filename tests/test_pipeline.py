@@ -4,6 +4,7 @@ generated from the stage outputs."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 from hannes_imitation.pipeline import Plan, run_pipeline, summary_table
 from hannes_imitation.results_doc import write_results
@@ -24,9 +25,14 @@ TINY = Plan(
 
 def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path, capsys):
     out = tmp_path / "reproduce"
-    run_pipeline(TINY, out)
+    run_pipeline(replace(TINY, policy=False), out)  # the baselines alone (--baselines-only)
+    assert not (out / "run").exists()
+    text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
+    assert "not trained in this run" in text and "| wrong-wrist (opposite preset) |" in text
+    run_pipeline(TINY, out)  # then the policy: the demonstrations and baselines are kept
     timings = json.loads((out / "timings.json").read_text())
     assert {"collect", "train", "validate", "eval policy_seen", "eval naive_seen"} <= set(timings)
+    assert "eval wrong_wrist_seen" in timings
     run_pipeline(TINY, out)  # everything is done: nothing runs again
     assert "already done" in capsys.readouterr().out
     assert json.loads((out / "timings.json").read_text()) == timings

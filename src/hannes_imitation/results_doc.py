@@ -297,6 +297,26 @@ def _policy_paragraph(out: Path, plan: dict) -> list[str]:
     ]
 
 
+def _design(plan: dict) -> str:
+    """The dataset and the trials behind every figure of the page."""
+    if plan.get("policy", True):
+        learned = (
+            f"{plan.get('seen_trials', plan['trials'])} for the policy on the seen objects, "
+            f"{plan['trials']} for the policy and the visual servo on the unseen ones, "
+        )
+    else:
+        learned = f"{plan['trials']} for the visual servo on the unseen objects, "
+    return (
+        f"Dataset: simulated expert demonstrations, {len(plan['scenarios'])} scenarios x "
+        f"{len(plan['objects'])} objects x {plan['demos_per_object']} (failed or sim_invalid "
+        "expert trials left out). Closed loop, trials per object and scenario: "
+        f"{learned}{plan['baseline_trials']} for the expert and the naive and wrong-wrist "
+        "baselines; on scenes not used for training; success = object lifted 5 cm and held "
+        "0.5 s within 10 s, sim_invalid trials counted as failures. Intervals are 95 % Wilson "
+        "intervals. The paper's numbers are from the physical hand."
+    )
+
+
 def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
     """Write the results page for the reproduce folder `out`."""
     out, docs = Path(out), Path(docs)
@@ -314,14 +334,7 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         "",
         *_policy_paragraph(out, plan),
         "",
-        f"Dataset: simulated expert demonstrations, {len(plan['scenarios'])} scenarios x "
-        f"{len(plan['objects'])} objects x {plan['demos_per_object']} (failed or sim_invalid "
-        f"expert trials left out). Closed loop, trials per object and scenario: "
-        f"{plan.get('seen_trials', plan['trials'])} for the policy on the seen objects, "
-        f"{plan['trials']} for the policy and the visual servo on the unseen ones, "
-        f"{plan['baseline_trials']} for the expert and the naive and wrong-wrist baselines; on "
-        "scenes not used for training; success = object lifted 5 cm and held 0.5 s within 10 s. "
-        "Intervals are 95 % Wilson intervals. The paper's numbers are from the physical hand.",
+        _design(plan),
         "",
         "## Offline validation (the paper's Fig. 3)",
         "",
