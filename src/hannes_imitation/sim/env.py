@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -313,16 +314,23 @@ class GraspSim:
         object shot out of the hand by the solver is a simulation error."""
         if self.status.sim_invalid:
             return
-        _, into_hand, into_other = self._object_contacts()
         z = self.data.xpos[self._object][2]
         self._object_peak = max(self._object_peak, z)
-        fall = np.sqrt(2 * 9.81 * (self._object_peak - z))
-        speed = np.linalg.norm(self.data.qvel[self._object_qvel : self._object_qvel + 3])
-        # an object landing after a drop may sink in briefly: only resting contacts count
-        deepest = min(into_hand, into_other if speed < RESTING_SPEED else 0.0)
-        if deepest < -MAX_PENETRATION_M:
-            self.status.sim_invalid = f"penetration {-deepest * 1000:.1f} mm at {self.time:.2f} s"
-        elif speed > MAX_OBJECT_SPEED + fall:
+        fall = math.sqrt(2 * 9.81 * (self._object_peak - z))
+        speed = math.hypot(*self.data.qvel[self._object_qvel : self._object_qvel + 3])
+        d = self.data
+        # only a contact deeper than the limit somewhere can be one of the object's: the
+        # object's contacts are looked at (after every physics step) only then
+        if d.ncon and d.contact.dist.min() < -MAX_PENETRATION_M:
+            _, into_hand, into_other = self._object_contacts()
+            # an object landing after a drop may sink in briefly: only resting contacts count
+            deepest = min(into_hand, into_other if speed < RESTING_SPEED else 0.0)
+            if deepest < -MAX_PENETRATION_M:
+                self.status.sim_invalid = (
+                    f"penetration {-deepest * 1000:.1f} mm at {self.time:.2f} s"
+                )
+                return
+        if speed > MAX_OBJECT_SPEED + fall:
             self.status.sim_invalid = f"object speed {speed:.1f} m/s at {self.time:.2f} s"
 
     def _update_success(self) -> None:
