@@ -8,12 +8,13 @@ random weights. It runs from a checkout given by path, in its own Python environ
 zarr 2 and its own imports), as a worker subprocess of this script that imports torch and the
 checkout only: this file is the whole of what is run there, and no code of theirs is copied.
 
-Per round: the reference's `predict_action` (batch 1) for `--runs` calls, then ours: the eager
-`DiffusionPolicy.predict` and `FastPolicy` exact and fast with the newest frame encoded per call
-(the control loop's case: the previous frame was observed when it arrived). Then training
-samples/s at batch 64 (compute only, one synthetic batch repeated): the reference's
-`compute_loss` + AdamW, ours fp32 and bf16 autocast (`mixed_precision=auto` on AMX). Ratios are
-taken within a round; the summary gives their median over rounds.
+Inference, batch 1, call by call: one reference `predict_action` (in a worker kept running),
+then one call of each of ours, the eager `DiffusionPolicy.predict` and `FastPolicy` exact and
+fast with the newest frame encoded (the control loop's case: the previous frame was observed,
+untimed, when it arrived), `--runs` times per round; so every path sees the same load. Then
+training samples/s at batch 64 (compute only, one synthetic batch repeated): the reference's
+`compute_loss` + AdamW, ours fp32 and bf16 autocast. Ratios are taken within a round; the
+summary gives their median over rounds.
 
     .venv/bin/python benchmarks/bench_reference.py --reference CHECKOUT \\
         --reference-python .venv-reference/bin/python [--threads 2] [--rounds 3] [--runs 100] \\
@@ -107,23 +108,30 @@ def _reference_obs(batch: int, seed: int) -> dict:
     }
 
 
-def _worker(task: str, threads: int, runs: int, steps: int) -> dict:
-    """Time the reference: `infer` -> milliseconds per predict_action; `train` -> samples/s."""
+def _serve(threads: int) -> None:
+    """The reference's inference worker: after warm-up, each line read on stdin asks for one
+    timed `predict_action` on the next observation; the milliseconds go back on stdout."""
+    import torch
+
+    torch.set_num_threads(threads)
+    policy = _reference_policy().eval()
+    observations = [_reference_obs(1, i) for i in range(16)]
+    with torch.no_grad():
+        for obs in observations[:5]:
+            policy.predict_action(obs)
+        print("ready", flush=True)
+        for i, _ in enumerate(sys.stdin):
+            t0 = time.perf_counter()
+            policy.predict_action(observations[i % len(observations)])
+            print((time.perf_counter() - t0) * 1000, flush=True)
+
+
+def _train_worker(threads: int, steps: int) -> dict:
+    """The reference's training samples/s at batch 64 (after one warm-up step)."""
     import torch
 
     torch.set_num_threads(threads)
     policy = _reference_policy()
-    if task == "infer":
-        policy.eval()
-        observations = [_reference_obs(1, i) for i in range(runs + 5)]
-        times = []
-        with torch.no_grad():
-            for i, obs in enumerate(observations):
-                t0 = time.perf_counter()
-                policy.predict_action(obs)
-                if i >= 5:
-                    times.append((time.perf_counter() - t0) * 1000)
-        return {"ms": times}
     policy.train()
     for m in policy.modules():  # the authors' training keeps BatchNorm frozen (peer-timing.md)
         if isinstance(m, torch.nn.BatchNorm2d):
@@ -142,20 +150,45 @@ def _worker(task: str, threads: int, runs: int, steps: int) -> dict:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-    return {"samples_per_s": steps * TRAIN_BATCH / (time.perf_counter() - t0)}
+    return steps * TRAIN_BATCH / (time.perf_counter() - t0)
 
 
-def run_reference(args, task: str) -> dict:
-    """One reference measurement in its own environment (a worker subprocess)."""
+def _reference_command(args, task: str) -> tuple[list[str], dict]:
     env = {**os.environ, "PYTHONPATH": str(Path(args.reference).resolve())}
     env["OMP_NUM_THREADS"] = str(args.threads)
     cmd = [args.reference_python, str(Path(__file__).resolve()), "--worker", task]
-    cmd += ["--threads", str(args.threads), "--runs", str(args.runs)]
-    cmd += ["--train-steps", str(args.train_steps)]
+    cmd += ["--threads", str(args.threads), "--train-steps", str(args.train_steps)]
+    return cmd, env
+
+
+class ReferenceInference:
+    """The reference's inference worker (a subprocess in its own environment), one timed call
+    per `call()`."""
+
+    def __init__(self, args):
+        cmd, env = _reference_command(args, "infer")
+        self.process = subprocess.Popen(
+            cmd, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
+        if self.process.stdout.readline().strip() != "ready":
+            sys.exit("the reference worker failed to start (see its error above)")
+
+    def call(self) -> float:
+        self.process.stdin.write("\n")
+        self.process.stdin.flush()
+        return float(self.process.stdout.readline())
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        self.process.wait(timeout=60)
+
+
+def reference_training(args) -> float:
+    cmd, env = _reference_command(args, "train")
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         sys.exit(f"the reference worker failed: {done.stderr.strip().splitlines()[-1:]}")
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return float(done.stdout.strip().splitlines()[-1])
 
 
 # --- this project's side ---------------------------------------------------------------------
@@ -174,12 +207,36 @@ def our_paths():
     }
 
 
-def our_latency(policy, runner, name: str, runs: int):
-    from hannes_imitation.bench import latency_ms, observations
+def our_call(runner, name: str, frames, encoders, i: int, to: int) -> float:
+    """Milliseconds of one of our predictions on observation i = frames (i, i + 1); the fast
+    paths observed frame i before (untimed), as a control loop observes each arriving frame."""
+    import torch
 
-    frames, encoders = observations(policy, runs + 8, seed=2)
-    newest = name != "eager"
-    return latency_ms(runner, frames, encoders, policy.config.obs_steps, runs, newest, "cpu", None)
+    keys = None
+    if name != "eager":
+        runner.observe(frames[i], key=i)
+        keys = tuple(range(i, i + to))
+    g = torch.Generator().manual_seed(i)
+    t0 = time.perf_counter()
+    runner.predict(frames[i : i + to][None], encoders[i : i + 1], generator=g, frame_keys=keys)
+    return (time.perf_counter() - t0) * 1000
+
+
+def inference_round(args, policy, paths, reference: ReferenceInference) -> dict[str, list]:
+    """`--runs` paired calls: the reference, then each of our paths, on the same load."""
+    from hannes_imitation.bench import observations
+
+    to = policy.config.obs_steps
+    frames, encoders = observations(policy, args.runs + 5 + to, seed=2)
+    for name, runner in paths.items():  # warm-up
+        for i in range(3):
+            our_call(runner, name, frames, encoders, i, to)
+    times: dict[str, list] = {"reference": [], **{name: [] for name in paths}}
+    for i in range(3, args.runs + 3):
+        times["reference"].append(reference.call())
+        for name, runner in paths.items():
+            times[name].append(our_call(runner, name, frames, encoders, i, to))
+    return times
 
 
 def our_training(policy, steps: int) -> dict[str, float]:
@@ -216,8 +273,11 @@ def main() -> None:
     parser.add_argument("--json", help="also write the measurements here")
     parser.add_argument("--worker", choices=("infer", "train"), help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.worker:
-        print(json.dumps(_worker(args.worker, args.threads, args.runs, args.train_steps)))
+    if args.worker == "infer":
+        _serve(args.threads)
+        return
+    if args.worker == "train":
+        print(_train_worker(args.threads, args.train_steps))
         return
     if not args.reference or not (Path(args.reference) / "diffusion_policy").is_dir():
         parser.exit(2, "bench_reference: --reference must name a diffusion_policy checkout\n")
@@ -229,16 +289,19 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     policy, paths = our_paths()
     rounds = []
-    for r in range(args.rounds):
-        load = os.getloadavg()[0]
-        row = {"load": load, "reference": _stats(run_reference(args, "infer")["ms"])}
-        for name, runner in paths.items():
-            row[name] = _stats(our_latency(policy, runner, name, args.runs))
-        if args.train_steps:
-            row["train_reference"] = run_reference(args, "train")["samples_per_s"]
-            row["train"] = our_training(policy, args.train_steps)
-        rounds.append(row)
-        print(format_round(r, row), flush=True)
+    reference = ReferenceInference(args)
+    try:
+        for r in range(args.rounds):
+            load = os.getloadavg()[0]
+            times = inference_round(args, policy, paths, reference)
+            row = {"load": load, **{name: _stats(ms) for name, ms in times.items()}}
+            if args.train_steps:
+                row["train_reference"] = reference_training(args)
+                row["train"] = our_training(policy, args.train_steps)
+            rounds.append(row)
+            print(format_round(r, row), flush=True)
+    finally:
+        reference.close()
     print(format_summary(rounds))
     if args.json:
         report = {"threads": args.threads, "rounds": rounds}

@@ -4,12 +4,14 @@ of the curves; asserts nothing.
 
 Loss curves: the same training steps as `hannes train` (AdamW, warm-up + cosine schedule,
 encoder channels-last, batches gathered from frames in RAM), at the cpu-small configuration
-with --batch-size, for fp32 with two seeds (their gap is the noise) and bf16 with the first.
+with --batch-size and --image-shape, for fp32 with two seeds (their gap is the noise) and bf16
+with the first.
 Speed: one epoch of `train()` per preset at batch 64 in the precision `mixed_precision=auto`
 resolves to here, and its "samples_per_s" (the training loop only, validation excluded).
 
     .venv/bin/python benchmarks/bench_training.py [--episodes 24] [--steps 100] \\
-        [--batch-size 32] [--loss-threads 1] [--threads 2] [--png OUT.png] [--skip-speed]
+        [--batch-size 32] [--image-shape 48x64] [--loss-threads 1] [--threads 2] \\
+        [--png OUT.png] [--skip-speed]
 """
 
 from __future__ import annotations
@@ -111,6 +113,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="steps per loss curve")
     parser.add_argument("--episode-steps", type=int, default=80)
     parser.add_argument("--batch-size", type=int, default=32, help="loss curves' batch")
+    parser.add_argument("--image-shape", default="48x64", help="loss curves' images, HxW")
     parser.add_argument("--loss-threads", type=int, default=1, help="threads for the curves")
     parser.add_argument("--threads", type=int, default=2, help="threads for the speed rows")
     parser.add_argument("--png", type=Path, default=Path("benchmarks/results/training_loss.png"))
@@ -125,7 +128,8 @@ def main() -> None:
             f"fixed); native bf16 here: {cpu_has_native_bf16()}"
         )
         torch.set_num_threads(args.loss_threads)
-        config = replace(preset("cpu-small"), batch_size=args.batch_size)
+        shape = tuple(int(v) for v in args.image_shape.split("x"))
+        config = replace(preset("cpu-small"), batch_size=args.batch_size, image_shape=shape)
         curves = {}
         for precision, seed in CURVES:
             t0 = time.perf_counter()
@@ -145,7 +149,10 @@ def main() -> None:
             f"second half, smoothed, relative to fp32 seed 0: fp32 seed 1 differs by "
             f"{100 * noise:.1f} % (the noise), bf16 seed 0 by {100 * gap:.1f} %"
         )
-        title = f"cpu-small, batch {args.batch_size}, {store.n_episodes}-episode synthetic store"
+        title = (
+            f"cpu-small at {args.image_shape}, batch {args.batch_size}, "
+            f"{store.n_episodes}-episode synthetic store"
+        )
         plot(curves, args.png, title)
         print(f"wrote {args.png}")
         if not args.skip_speed:

@@ -34,6 +34,7 @@ torch and accelerate are imported inside the functions so that the rest of the C
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import os
@@ -180,7 +181,6 @@ class _Run:
                 )
         self._identities, self._dataset = identities, dataset
         self.normalizer = fit_normalizer(self.store, self.split.train)
-        self.frames = None  # the store's frames in RAM, decoded on the first loader
 
     def resolve_precision(self, device) -> None:
         """A new run's "auto" precision decided for `device`, before the config is written."""
@@ -199,19 +199,23 @@ class _Run:
         run_info = {"dataset": str(Path(self._dataset).resolve()), "fingerprint": self.fingerprint}
         (self.dir / RUN_FILE).write_text(json.dumps(run_info, indent=2))
 
+    @functools.cached_property
+    def frames(self):
+        """The store's frames in RAM, decoded on first use; None when they do not fit."""
+        from .data.windows import frames_in_memory
+
+        return frames_in_memory(self.store)
+
     def loader(self, part: str, shuffle_seed: int | None):
         """Batches of one side. Frames in RAM: gathered a batch at a time in this process (no
         workers: there is nothing left to overlap); otherwise streamed by `num_workers`."""
         import torch
         from torch.utils.data import DataLoader
 
-        from .data.windows import BatchWindows, WindowDataset, frames_in_memory
+        from .data.windows import BatchWindows, WindowDataset
 
         c = self.config
-        if self.frames is None:
-            decoded = frames_in_memory(self.store)
-            self.frames = decoded if decoded is not None else False
-        if self.frames is not False:
+        if self.frames is not None:
             data = BatchWindows(self.frames, self.store, self.windows[part], c.obs_steps, c.horizon)
             workers, collate = 0, BatchWindows.collate
         else:
