@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import platform
+import tempfile
 import time
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from hannes_imitation.evaluate import evaluate
 from hannes_imitation.frames import to_policy_frame
 from hannes_imitation.sim.collect import episode_seed, run_demo
 from hannes_imitation.sim.env import PHYSICS_STEPS_PER_TICK, GraspSim
@@ -50,6 +52,31 @@ def _frame_times(sim: GraspSim) -> list[float]:
     return times
 
 
+def _eval_speed(workers: int = 2) -> dict[str, float]:
+    """`hannes eval` as a user runs it (controller, safety filter, palm camera on): the naive
+    baseline on 12 trials that it fails, so that they run to the user's lift or the 10 s end.
+    Trials/min, and the same normalized to ten-second trials."""
+    with tempfile.TemporaryDirectory() as folder:
+        t0 = time.perf_counter()
+        report = evaluate(
+            "naive",
+            SCENARIOS,
+            ("004_sugar_box", "035_power_drill"),
+            2,
+            folder,
+            workers=workers,
+            videos=0,
+            record=False,
+            progress=False,
+        )
+        minutes = (time.perf_counter() - t0) / 60
+    seconds = sum(t["timing"]["duration_s"] for t in report["trials"])
+    return {
+        f"eval trials/min ({workers} workers)": len(report["trials"]) / minutes,
+        f"ten-second eval trials/min ({workers} workers)": seconds / 10 / minutes,
+    }
+
+
 def _timings() -> dict[str, float]:
     sim = GraspSim("handover", "035_power_drill", 0, camera=False)
     expert = ScriptedExpert(sim, np.random.default_rng(1))
@@ -77,6 +104,7 @@ def _timings() -> dict[str, float]:
         "palm frame ms (640x480 render + pipeline)": 1000 * float(np.median(raw_frames[5:])),
         "recorded episode s": episode_s,
         "episodes/min/core": 60 / episode_s,
+        **_eval_speed(),
     }
 
 
