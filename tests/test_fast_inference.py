@@ -238,7 +238,9 @@ def test_hannes_bench_reports_every_path_as_json(monkeypatch, tmp_path, capsys):
         assert r["median_ms"] > 0 and r["p99_ms"] >= r["median_ms"]
         if r["path"].startswith("exact"):
             assert r["max_deviation_normalized"] <= 1e-4
-    assert report["training"][0]["samples_per_s"] > 0
+    assert [t["precision"] for t in report["training"]][:2] == ["fp32", "bf16"]
+    assert all(t["samples_per_s"] > 0 for t in report["training"])
+    assert sum(t["auto"] for t in report["training"] if t["device"] == "cpu") == 1
     assert report["machine"]["threads"] == 1
     assert cli.main(["bench", "--runs", "0"]) == 2
     assert np.isfinite(report["inference"][0]["hz"])
