@@ -129,10 +129,9 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
 def resolve_checkpoint_inference(policy: str, inference: str | None) -> dict | None:
     """For a checkpoint: the inference path its trials run on (`--inference`, or chosen by the
     fast path's accuracy check on it) and the check's deviation; None for other policies."""
-    from .control.policies import INFERENCE_MODES, resolve_inference
+    from .control.policies import check_inference, resolve_inference
 
-    if inference is not None and inference not in INFERENCE_MODES:
-        raise HannesError(f"--inference takes {', '.join(INFERENCE_MODES)}, got {inference!r}")
+    check_inference(inference)
     if policy in BUILT_IN_POLICIES or policy.startswith("visual-servo"):
         return None
     mode, deviation = resolve_inference(_checkpoint_policy(policy), inference)

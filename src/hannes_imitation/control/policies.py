@@ -58,14 +58,19 @@ def fast_deviation_pct(policy, samples: int = ACCURACY_SAMPLES, seed: int = 0) -
     return worst
 
 
+def check_inference(requested: str | None) -> str | None:
+    """`requested` itself when it is None or one of `INFERENCE_MODES`; one clear error else."""
+    if requested is not None and requested not in INFERENCE_MODES:
+        raise HannesError(f"--inference takes {', '.join(INFERENCE_MODES)}, got {requested!r}")
+    return requested
+
+
 def resolve_inference(policy, requested: str | None) -> tuple[str, float | None]:
     """The inference path to run and, when the accuracy check ran, the fast path's deviation (%
     of range). `requested` None: fast where bf16 is native and it passes the check, else exact."""
     from ..policy.precision import native_bf16
 
-    if requested is not None and requested not in INFERENCE_MODES:
-        raise HannesError(f"--inference takes {', '.join(INFERENCE_MODES)}, got {requested!r}")
-    if requested is not None:
+    if check_inference(requested) is not None:
         return requested, None
     if not native_bf16(next(policy.parameters()).device):
         return "exact", None
