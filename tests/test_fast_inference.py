@@ -18,16 +18,8 @@ LOOPS = ["torch", "native"] if native_available() else ["torch"]
 
 
 @pytest.fixture(autouse=True, scope="module")
-def cache_in_tmp_one_thread(tmp_path_factory):
-    """Built C++ loops and exported graphs go to a temporary cache, not the user's; one torch
-    thread (these tests check results, and two threads crawl on a loaded 2-core machine)."""
-    mp = pytest.MonkeyPatch()
-    mp.setenv("HANNES_IMITATION_CACHE", str(tmp_path_factory.mktemp("cache")))
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-    mp.undo()
+def _cache_and_thread(cache_in_tmp_one_thread):
+    """Every test of this module runs with conftest's temporary cache and one torch thread."""
 
 
 def observation(batch=2, seed=1):

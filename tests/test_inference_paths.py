@@ -21,15 +21,8 @@ SEEDS = (3, 11)
 
 
 @pytest.fixture(autouse=True, scope="module")
-def cache_in_tmp_one_thread(tmp_path_factory):
-    """The C++ loop is built into a temporary cache; one torch thread beside other jobs."""
-    mp = pytest.MonkeyPatch()
-    mp.setenv("HANNES_IMITATION_CACHE", str(tmp_path_factory.mktemp("cache")))
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-    mp.undo()
+def _cache_and_thread(cache_in_tmp_one_thread):
+    """Every test of this module runs with conftest's temporary cache and one torch thread."""
 
 
 @pytest.fixture(scope="module")
