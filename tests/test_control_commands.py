@@ -82,6 +82,11 @@ def test_expert_through_the_controller_reproduces_the_collected_demo():
         outcome = run_trial(TrialJob("expert", "table", obj, 0, seed=0))
         assert outcome.success == demo.success
         assert outcome.timing["interventions"] == {}
+        # the expert closes during the final approach, not long before the user arrives
+        lead = outcome.extra["arrival_s"] - outcome.extra["close_started_s"]
+        assert -0.5 < lead < 1.5
+        # the privileged distance shrinks to (nearly) 0 at the grasp pose
+        assert demo.distance_to_grasp_m[0] > 0.2 and demo.distance_to_grasp_m.min() < 0.01
 
 
 def test_eval_expert_writes_tables_figures_videos_and_trials(tmp_path):

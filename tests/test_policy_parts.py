@@ -102,3 +102,29 @@ def test_random_crop_only_in_training():
     encoder.eval()
     torch.testing.assert_close(encoder.preprocess(images), encoder.preprocess(images))
     assert encoder(images).shape == (3, 512)
+
+
+def test_resnet10_is_the_resnet18_with_one_block_per_stage():
+    small, full = ImageEncoder((32, 32), backbone="resnet10"), ImageEncoder((32, 32))
+    assert [len(s) for s in (small.backbone.layer1, small.backbone.layer4)] == [1, 1]
+    assert sum(p.numel() for p in small.parameters()) < 0.5 * sum(
+        p.numel() for p in full.parameters()
+    )
+    assert small(torch.zeros(2, 3, 32, 32, dtype=torch.uint8)).shape == (2, 512)
+
+
+def test_masked_encoder_inputs_leave_every_path_blind_to_the_encoders():
+    """`encoder_inputs=false`: the condition ignores the readings, in eager and in the
+    prepacked path alike (both condition through `encoder_affine`)."""
+    from hannes_imitation.bench import random_policy
+    from hannes_imitation.policy.fast import FastPolicy
+
+    config = PolicyConfig(image_shape=(32, 32), down_dims=(16, 32), encoder_inputs=False)
+    policy = random_policy(config)
+    images = torch.randint(0, 256, (1, 2, 3, 96, 128), dtype=torch.uint8)
+    low, high = torch.zeros(1, 2, 2) + 3000, torch.zeros(1, 2, 2) + 27000
+    cond_low = policy.global_condition(images, low)
+    torch.testing.assert_close(cond_low, policy.global_condition(images, high))
+    fast = FastPolicy(policy, mode="exact", denoiser="torch")
+    features = fast.encode(images[0]).unsqueeze(0)
+    torch.testing.assert_close(fast.condition(features, high), cond_low, atol=1e-4, rtol=1e-4)

@@ -186,10 +186,12 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     panels: list[np.ndarray] = []
     success_at: list[float] = []
     wrist_at_close: list[float] = []
+    close_started: list[float] = []
 
     def on_tick(tick) -> None:
         if not wrist_at_close and sim.hand_setpoint >= CLOSING_UNITS:
             wrist_at_close.append(sim.approach_error_deg())
+            close_started.append(sim.time)
         if writer is not None:
             writer.add_tick(tick)
         if job.video:
@@ -228,6 +230,11 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     # how right the wrist was when the hand started closing, for every policy
     error = wrist_at_close[0] if wrist_at_close else sim.approach_error_deg()
     extra.update(wrist_error_deg=error, wrist_right=error <= WRIST_TOLERANCE_DEG)
+    # when the hand started closing against when the user's approach reached the grasp pose
+    extra.update(
+        close_started_s=close_started[0] if close_started else None,
+        arrival_s=sim.user.arrival_time,
+    )
     if writer is not None:
         writer.close({**summary, "success": sim.status.success, **extra}, result.intervention_log)
     if job.video and panels:

@@ -18,6 +18,7 @@ from ..errors import HannesError
 from .precision import PRECISIONS
 
 VISION_NORMS = ("group", "batch")
+VISION_BACKBONES = ("resnet18", "resnet10")  # resnet10: one BasicBlock per stage, for CPUs
 IMAGE_NORMS = ("imagenet", "authors")  # "authors": [-1, 1] then ImageNet (their checkpoints)
 SAMPLERS = ("ddpm", "ddim")
 BETA_SCHEDULES = ("squaredcos_cap_v2", "linear", "scaled_linear")
@@ -36,6 +37,10 @@ class PolicyConfig:
     vision_norm: str = "group"
     image_norm: str = "imagenet"
     crop_shape: tuple[int, int] | None = None
+    vision_backbone: str = "resnet18"
+    # False: the encoder readings are masked out of the observation (the policy sees images
+    # alone), the ablation that tests for causal confusion from the hand's own encoder.
+    encoder_inputs: bool = True
     # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
     down_dims: tuple[int, ...] = (32, 64)
     kernel_size: int = 3
@@ -110,6 +115,7 @@ class PolicyConfig:
             p.append("the ddpm sampler runs every train step: use sampler=ddim for fewer steps")
         for name, allowed in (
             ("vision_norm", VISION_NORMS),
+            ("vision_backbone", VISION_BACKBONES),
             ("image_norm", IMAGE_NORMS),
             ("sampler", SAMPLERS),
             ("mixed_precision", PRECISIONS),

@@ -51,7 +51,11 @@ class DiffusionPolicy(nn.Module):
         self.config = config
         self.normalizer = normalizer
         self.vision = ImageEncoder(
-            config.image_shape, config.vision_norm, config.crop_shape, config.image_norm
+            config.image_shape,
+            config.vision_norm,
+            config.crop_shape,
+            config.image_norm,
+            config.vision_backbone,
         )
         self.obs_feature_dim = FEATURE_DIM + len(ENCODED_DOFS)
         self.unet = ConditionalUnet1D(
@@ -66,11 +70,20 @@ class DiffusionPolicy(nn.Module):
         self.train_scheduler = make_scheduler(config)
         self.sample_scheduler = make_scheduler(config, config.sampler)
 
+    def encoder_affine(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(scale, offset) that map encoder ticks to the condition's inputs; zeros when the
+        config masks the encoders out. Every inference path conditions through this."""
+        scale, offset = self.normalizer.encoders._scale_offset(like)
+        if not self.config.encoder_inputs:
+            scale, offset = torch.zeros_like(scale), torch.zeros_like(offset)
+        return scale, offset
+
     def global_condition(self, images: torch.Tensor, encoders: torch.Tensor) -> torch.Tensor:
         """Per step: 512 image features then the normalized encoders; steps concatenated."""
         b, to = images.shape[:2]
         features = self.vision(images.flatten(0, 1)).reshape(b, to, FEATURE_DIM)
-        lowdim = self.normalizer.encoders.normalize(encoders.float())
+        scale, offset = self.encoder_affine(encoders.float())
+        lowdim = encoders.float() * scale + offset
         return torch.cat((features, lowdim), dim=-1).reshape(b, -1)
 
     def loss(self, images: torch.Tensor, encoders: torch.Tensor, actions: torch.Tensor):

@@ -1050,7 +1050,7 @@ class FastPolicy(FeatureCachingPolicy):
             dtype = torch.float16
         self.encoder = PackedEncoder(policy.vision, dtype, self.device)
         zero = torch.zeros((), dtype=torch.float32)
-        scale, offset = policy.normalizer.encoders._scale_offset(zero)
+        scale, offset = policy.encoder_affine(zero)
         self._enc_scale, self._enc_offset = scale.to(self.device), offset.to(self.device)
         scale, offset = policy.normalizer.action._scale_offset(zero)
         self._act_scale, self._act_offset = scale.to(self.device), offset.to(self.device)

@@ -72,8 +72,9 @@ class DenoiserGraph(nn.Module):
         super().__init__()
         self.denoiser = FusedDenoiser(policy.unet, plan)
         zero = torch.zeros((), dtype=torch.float32)
-        for name, norm in (("enc", policy.normalizer.encoders), ("act", policy.normalizer.action)):
-            scale, offset = norm._scale_offset(zero)
+        affines = (("enc", policy.encoder_affine(zero)),)
+        affines += (("act", policy.normalizer.action._scale_offset(zero)),)
+        for name, (scale, offset) in affines:
             self.register_buffer(f"{name}_scale", scale, persistent=False)
             self.register_buffer(f"{name}_offset", offset, persistent=False)
 

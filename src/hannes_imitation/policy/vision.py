@@ -1,5 +1,8 @@
 """The palm-camera encoder: torchvision's ResNet-18 from scratch, one 512-d feature per image.
 
+``backbone="resnet10"`` is the same network with one residual block per stage instead of two
+(torchvision's ResNet class, 1.7x the training speed on a CPU), for the CPU preset's ablation.
+
 BatchNorm is replaced by GroupNorm by default, as the paper and Diffusion Policy intend (small,
 correlated batches make batch statistics poor; the authors' code kept BatchNorm by accident, and
 ``norm="batch"`` keeps it to match their checkpoints). Images are normalized once, from uint8 or
@@ -12,12 +15,13 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-import torchvision
 from torch import nn
+from torchvision.models.resnet import BasicBlock, ResNet
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 FEATURE_DIM = 512
+BLOCKS_PER_STAGE = {"resnet18": [2, 2, 2, 2], "resnet10": [1, 1, 1, 1]}
 
 
 def _group_norm_like(bn: nn.BatchNorm2d) -> nn.GroupNorm:
@@ -42,16 +46,17 @@ class ImageEncoder(nn.Module):
         norm: str = "group",
         crop_shape: tuple[int, int] | None = None,
         image_norm: str = "imagenet",
+        backbone: str = "resnet18",
     ):
         super().__init__()
         self.image_shape = tuple(image_shape)
         self.image_norm = image_norm
         self.crop_shape = tuple(crop_shape) if crop_shape else None
-        backbone = torchvision.models.resnet18(weights=None)
-        backbone.fc = nn.Identity()
+        net = ResNet(BasicBlock, BLOCKS_PER_STAGE[backbone])  # = resnet18(weights=None)
+        net.fc = nn.Identity()
         if norm == "group":
-            _replace_batch_norm(backbone)
-        self.backbone = backbone
+            _replace_batch_norm(net)
+        self.backbone = net
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), False)
 

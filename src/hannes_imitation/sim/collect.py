@@ -48,6 +48,7 @@ class Demo:
     encoders: np.ndarray  # (T, 2)
     actions: np.ndarray  # (T, 3)
     raw_frames: list[np.ndarray] | None = None
+    distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
 
     def label(self) -> dict:
         return {
@@ -84,7 +85,7 @@ def run_demo(
     seed = episode_seed(base_seed, scenario, object_name, index)
     sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=file_objects(objects_file))
     expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
-    images, encoders, actions, raw_frames = [], [], [], []
+    images, encoders, actions, raw_frames, distances = [], [], [], [], []
     observation = sim.observe()
     success_at = None
     try:
@@ -93,6 +94,7 @@ def run_demo(
             images.append(observation.image)
             encoders.append(observation.encoders)
             actions.append(command)
+            distances.append(sim.distance_to_grasp_m())
             if raw:
                 raw_frames.append(observation.raw_frame)
             observation = sim.step(command)
@@ -113,6 +115,7 @@ def run_demo(
         np.stack(encoders),
         np.stack(actions),
         raw_frames if raw else None,
+        np.array(distances),
     )
 
 

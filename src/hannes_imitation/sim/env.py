@@ -231,6 +231,12 @@ class GraspSim:
     def palm_centre(self) -> np.ndarray:
         return self.data.xpos[self._palm].copy()
 
+    def distance_to_grasp_m(self) -> float:
+        """How far the forearm still is from the grasp pose (privileged; 0 once arrived): the
+        palm-to-object distance the offline analysis bins errors by."""
+        wrist = np.array([self.data.qpos[self._qpos[joint]] for joint in USER_JOINTS[:3]])
+        return float(np.linalg.norm(wrist - self.user.target))
+
     def approach_error_deg(self) -> float:
         """Angle between the palm's normal and the grasp plan's approach direction (privileged:
         how right the wrist is, whatever moved it)."""

@@ -1,0 +1,328 @@
+"""Why does the learned policy close early? Ablations of the CPU preset on one fixed store.
+
+Each variant trains the cpu-small preset with one change on the same store (seeds fixed), then
+is measured the same way:
+
+- offline, on held-out expert demonstrations replayed in the simulation with the palm's
+  distance to the grasp pose: the hand action's error where the expert's hand is at 0 (far from
+  closing), its spread over sampling seeds, and the hand error binned by distance;
+- in closed loop (`hannes eval`: controller, safety filter, simulated user), on a fixed set of
+  seen and unseen objects x the 3 scenarios; invalid trials count as failures. Each trial also
+  says when the hand started closing against when the user's approach arrived.
+
+Variants with `source` reuse another's training and change only inference (EMA off: the raw
+weights; the DDIM sampler). Every stage writes its output under OUT/VARIANT/ and is skipped
+when that output exists, so an interrupted run continues (`train --resume` for a training cut
+short). `--report` writes docs/ablations.md and its figures from whatever has finished.
+
+    .venv/bin/python benchmarks/ablations.py --source runs/reproduce-v2/dataset.zarr \\
+        --out runs/ablations [--only base no-encoders] [--report docs/ablations.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hannes_imitation.data.store import DatasetStore, building_store
+from hannes_imitation.evaluate import evaluate
+from hannes_imitation.policy.checkpoint import load_policy, save_policy
+from hannes_imitation.policy.config import preset
+from hannes_imitation.sim.collect import run_demo
+from hannes_imitation.tasks import SCENARIOS, SEEN_OBJECTS
+from hannes_imitation.train import BEST, LAST, STATE_FILE, train
+
+STORE_DEMOS_PER_CELL = 1  # demos per (seen object, scenario) in the ablation store: 45 episodes
+HELD_OUT_OBJECTS = ("004_sugar_box", "013_apple", "021_bleach_cleanser", "044_flat_screwdriver")
+HELD_OUT_INDEX = 50  # demo index of the held-out replays: never collected into a store
+EVAL_SEEN = ("004_sugar_box", "008_pudding_box", "013_apple", "021_bleach_cleanser")
+EVAL_SEEN += ("044_flat_screwdriver", "061_foam_brick")
+EVAL_UNSEEN = ("006_mustard_bottle", "011_banana", "025_mug")
+EVAL_SEED = 2025  # closed-loop trial seeds, the same for every variant
+SAMPLING_SEEDS = 4  # offline: samples per step, for the spread
+DISTANCE_BINS_CM = (0, 1, 3, 10, 30, 100)
+EARLY_UNITS = 20.0  # offline: a predicted hand above this where the expert's is 0 would close
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    what: str
+    overrides: tuple[str, ...] = ()  # `--set` assignments on the cpu-small preset
+    source: str | None = None  # reuse this variant's training...
+    inference: str | None = None  # ...with "raw-weights" (no EMA) or "ddim"
+
+
+BASE_EPOCHS = 10
+VARIANTS = (
+    Variant("base", "cpu-small, 10 epochs", (f"epochs={BASE_EPOCHS}",)),
+    Variant(
+        "no-encoders",
+        "encoder inputs masked (causal confusion check)",
+        (f"epochs={BASE_EPOCHS}", "encoder_inputs=false"),
+    ),
+    Variant("no-ema", "base's raw weights (EMA off)", source="base", inference="raw-weights"),
+    Variant("ddim", "base with the DDIM sampler (10 steps)", source="base", inference="ddim"),
+    Variant(
+        "resnet10",
+        "lighter encoder: ResNet-10 (1 block per stage)",
+        (f"epochs={BASE_EPOCHS}", "vision_backbone=resnet10"),
+    ),
+    Variant(
+        "crop",
+        "random-crop augmentation, 90 % of the frame (44x58 of 48x64)",
+        (f"epochs={BASE_EPOCHS}", "crop_shape=[44,58]"),
+    ),
+    Variant("epochs-3", "3 epochs", ("epochs=3",)),
+    Variant("epochs-30", "30 epochs", ("epochs=30",)),
+    Variant(
+        "image-96x128",
+        "the paper's image size, 96x128",
+        (f"epochs={BASE_EPOCHS}", "image_shape=[96,128]"),
+    ),
+    Variant(
+        "obs-4",
+        "4 observed frames instead of 2",
+        (f"epochs={BASE_EPOCHS}", "obs_steps=4"),
+    ),
+)
+BY_NAME = {v.name: v for v in VARIANTS}
+
+
+def build_store(source: Path, out: Path) -> Path:
+    """The first STORE_DEMOS_PER_CELL demos of each (seen object, scenario) of `source`."""
+    path = out / "store.zarr"
+    if path.exists():
+        return path
+    store = DatasetStore(source)
+    kept: dict[tuple, int] = {}
+    with building_store(path) as writer:
+        for i, label in enumerate(store.labels):
+            cell = (label["scenario"], label["object"])
+            if label["object"] in SEEN_OBJECTS and kept.get(cell, 0) < STORE_DEMOS_PER_CELL:
+                kept[cell] = kept.get(cell, 0) + 1
+                writer.append(store.episode(i), label)
+    return path
+
+
+def held_out_demos(out: Path) -> dict[str, np.ndarray]:
+    """Expert demonstrations never stored, with the palm's distance to the grasp pose."""
+    path = out / "held_out.npz"
+    if not path.exists():
+        parts: dict[str, list] = {"images": [], "encoders": [], "actions": [], "distance": []}
+        parts["episode"] = []
+        demos = [(s, o) for s in SCENARIOS for o in HELD_OUT_OBJECTS]
+        for n, (scenario, name) in enumerate(demos):
+            demo = run_demo(scenario, name, HELD_OUT_INDEX)
+            for key, value in (
+                ("images", demo.images),
+                ("encoders", demo.encoders),
+                ("actions", demo.actions),
+                ("distance", demo.distance_to_grasp_m),
+                ("episode", np.full(len(demo.actions), n)),
+            ):
+                parts[key].append(value)
+        arrays = {k: np.concatenate(v) for k, v in parts.items()}
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+    return dict(np.load(path))
+
+
+def checkpoint_of(variant: Variant, out: Path) -> Path:
+    """The variant's checkpoint, derived from its source's run for inference-only variants."""
+    if variant.source is None:
+        return out / variant.name / "run" / BEST
+    folder = out / variant.name / "checkpoint"
+    if folder.exists():
+        return folder
+    import torch
+
+    source = out / variant.source / "run"
+    policy = load_policy(source / BEST)
+    if variant.inference == "raw-weights":
+        state = torch.load(source / LAST / STATE_FILE, map_location="cpu", weights_only=True)
+        policy.load_state_dict(state["model"])
+    elif variant.inference == "ddim":
+        from hannes_imitation.policy.diffusion import DiffusionPolicy
+
+        config = dataclasses.replace(policy.config, sampler="ddim")
+        ddim = DiffusionPolicy(config, policy.normalizer)
+        ddim.load_state_dict(policy.state_dict())
+        policy = ddim
+    save_policy(policy, folder, extra={"ablation": variant.name})
+    return folder
+
+
+def train_variant(variant: Variant, store: Path, out: Path) -> float:
+    """Train (or finish training) the variant; its training wall time in seconds."""
+    run = out / variant.name / "run"
+    timing = out / variant.name / "train_s.json"
+    if timing.exists():
+        return json.loads(timing.read_text())["train_s"]
+    started = time.perf_counter()
+    config = preset("cpu-small").with_overrides(list(variant.overrides))
+    if (run / LAST / STATE_FILE).exists():
+        train(None, run, resume=True)
+    else:
+        train(store, run, config)
+    spent = time.perf_counter() - started
+    timing.write_text(json.dumps({"train_s": round(spent, 1), "machine": platform.processor()}))
+    return spent
+
+
+def offline(checkpoint: Path, demos: dict[str, np.ndarray]) -> dict:
+    """The hand action's error and spread over sampling seeds on the held-out replays."""
+    import torch
+
+    policy = load_policy(checkpoint)
+    to = policy.config.obs_steps
+    episodes = demos["episode"]
+    index = np.arange(len(episodes))
+    starts = np.array([np.flatnonzero(episodes == e)[0] for e in episodes])
+    # observation window of step t: steps t-To+1..t, repeated at the episode's start
+    window = np.maximum(index[:, None] + np.arange(1 - to, 1)[None], starts[:, None])
+    images = torch.from_numpy(demos["images"][window]).permute(0, 1, 4, 2, 3)
+    encoders = torch.from_numpy(demos["encoders"][window]).float()
+    hands = []
+    for seed in range(SAMPLING_SEEDS):
+        generator = torch.Generator().manual_seed(seed)
+        chunks = [
+            policy.predict(images[i : i + 256], encoders[i : i + 256], generator).executed[:, 0]
+            for i in range(0, len(images), 256)
+        ]
+        hands.append(torch.cat(chunks).numpy())
+    predicted = np.stack(hands)  # (seeds, T, 3)
+    expert = demos["actions"]
+    hand_error = np.abs(predicted[..., 0] - expert[None, :, 0])
+    open_steps = expert[:, 0] == 0
+    distance_cm = demos["distance"] * 100
+    bins = []
+    for low, high in itertools.pairwise(DISTANCE_BINS_CM):
+        sel = (distance_cm >= low) & (distance_cm < high)
+        bins.append(
+            {
+                "from_cm": low,
+                "to_cm": high,
+                "steps": int(sel.sum()),
+                "hand_error": float(hand_error[:, sel].mean()) if sel.any() else None,
+            }
+        )
+    return {
+        "hand_error_open": float(hand_error[:, open_steps].mean()),
+        "hand_error_open_p90": float(np.percentile(hand_error[:, open_steps], 90)),
+        "hand_spread_open": float(predicted[:, open_steps, 0].std(axis=0).mean()),
+        "early_close_steps": float((predicted[:, open_steps, 0] > EARLY_UNITS).mean()),
+        "hand_error": float(hand_error.mean()),
+        "fe_error": float(np.abs(predicted[..., 1] - expert[None, :, 1]).mean()),
+        "ps_error": float(np.abs(predicted[..., 2] - expert[None, :, 2]).mean()),
+        "by_distance": bins,
+    }
+
+
+def closed_loop(checkpoint: Path, out: Path, workers: int) -> dict:
+    results = {}
+    for side, objects in (("seen", EVAL_SEEN), ("unseen", EVAL_UNSEEN)):
+        folder = out / f"eval_{side}"
+        if (folder / "results.json").exists():
+            report = json.loads((folder / "results.json").read_text())
+        else:
+            if folder.exists():  # an interrupted evaluation: start it again
+                import shutil
+
+                shutil.rmtree(folder)
+            report = evaluate(
+                str(checkpoint),
+                SCENARIOS,
+                objects,
+                1,
+                folder,
+                workers=workers,
+                seed=EVAL_SEED,
+                videos=1,
+                inference="exact",
+            )
+        results[side] = summarize_trials(report["trials"])
+    return results
+
+
+def summarize_trials(trials: list[dict]) -> dict:
+    """Success (invalid trials are failures), invalid trials, wrist right and closing lead."""
+    won = sum(t["success"] and not t["sim_invalid"] for t in trials)
+    leads = [
+        t["extra"]["arrival_s"] - t["extra"]["close_started_s"]
+        for t in trials
+        if t["extra"].get("close_started_s") is not None
+    ]
+    return {
+        "trials": len(trials),
+        "won": won,
+        "invalid": sum(bool(t["sim_invalid"]) for t in trials),
+        "wrist_right": sum(bool(t["extra"].get("wrist_right")) for t in trials),
+        "closing_lead_s": leads,
+    }
+
+
+def run_variant(variant: Variant, store: Path, out: Path, workers: int) -> dict:
+    folder = out / variant.name
+    result_path = folder / "result.json"
+    if result_path.exists():
+        return json.loads(result_path.read_text())
+    folder.mkdir(parents=True, exist_ok=True)
+    train_s = None
+    if variant.source is None:
+        train_s = train_variant(variant, store, out)
+    checkpoint = checkpoint_of(variant, out)
+    result = {
+        "variant": dataclasses.asdict(variant),
+        "train_s": train_s,
+        "config": load_policy(checkpoint).config.to_dict(),
+        "offline": offline(checkpoint, held_out_demos(out)),
+        "closed_loop": closed_loop(checkpoint, folder, workers),
+        "machine": platform.processor() or platform.machine(),
+    }
+    tmp = result_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    tmp.replace(result_path)
+    return result
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--source", type=Path, default=Path("runs/reproduce-v2/dataset.zarr"))
+    parser.add_argument("--out", type=Path, default=Path("runs/ablations"))
+    parser.add_argument("--only", nargs="*", choices=list(BY_NAME), help="variants to run")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--report", type=Path, help="write the write-up (no runs)")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.report:
+        from ablations_report import write_report
+
+        write_report(args.out, args.report, VARIANTS)
+        return 0
+    store = build_store(args.source, args.out)
+    held_out_demos(args.out)
+    for variant in [BY_NAME[n] for n in args.only] if args.only else VARIANTS:
+        print(f"[{variant.name}] {variant.what}", flush=True)
+        result = run_variant(variant, store, args.out, args.workers)
+        loop = result["closed_loop"]
+        print(
+            f"[{variant.name}] seen {loop['seen']['won']}/{loop['seen']['trials']}, unseen "
+            f"{loop['unseen']['won']}/{loop['unseen']['trials']}, hand error where open "
+            f"{result['offline']['hand_error_open']:.1f}",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
