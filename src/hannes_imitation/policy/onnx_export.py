@@ -5,7 +5,8 @@ An export folder holds two graphs and one JSON file:
 - ``encoder.onnx``: uint8 frames (N, 3, H, W) -> (N, 512) features (preprocessing included);
 - ``denoiser.onnx``: features (B, To, 512), encoder ticks (B, To, 2) and the pre-drawn noise
   (noise_draws, B, horizon, 3) -> the action chunk (B, horizon, 3) in device units: the whole
-  sampling loop (the fused loop of `fast.FusedDenoiser`, unrolled) and both normalizations;
+  sampling loop (`FusedDenoiser`'s, unrolled) and both normalizations, as `onnx_denoiser`
+  exports and caches it for FastPolicy;
 - ``onnx_policy.json``: the checkpoint's metadata (config, normalizer, actions and units), the
   graphs' inputs and outputs, and how many noise tensors a prediction takes.
 
@@ -15,14 +16,8 @@ The noise is an input so that the graphs give the PyTorch actions for the same g
 
 from __future__ import annotations
 
-import copy
-import hashlib
-import importlib.util
 import json
-import os
 import shutil
-import tempfile
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,27 +26,27 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..device import CAMERA
 from ..errors import HannesError
-from .checkpoint import load_policy, policy_metadata
+from .checkpoint import load_policy, policy_metadata, read_metadata
 from .config import PolicyConfig
 from .diffusion import DiffusionPolicy
-from .fast import FeatureCachingPolicy, FusedDenoiser, SamplerPlan, make_sample_scheduler
-from .vision import FEATURE_DIM
+from .fast import FeatureCachingPolicy, as_frames
+from .onnx_denoiser import (
+    FORMAT_VERSION,
+    OPSET,
+    DenoiserSession,
+    cached_denoiser,
+    export_graph,
+    on_cpu,
+    ort_session,
+    require_onnx,
+)
+from .sampler import sampler_plan
 
 FORMATS = ("onnx",)
 ENCODER_FILE, DENOISER_FILE, META_FILE = "encoder.onnx", "denoiser.onnx", "onnx_policy.json"
 FORMAT = "hannes-imitation-onnx"
-FORMAT_VERSION = 1
-OPSET = 18
-
-
-def require_onnx(what: str, modules: tuple[str, ...] = ("onnx", "onnxscript")) -> None:
-    missing = [m for m in modules if importlib.util.find_spec(m) is None]
-    if missing:
-        raise HannesError(
-            f"{what} needs {', '.join(missing)} (not installed): "
-            "pip install onnx onnxscript onnxruntime, or -e '.[policy]'"
-        )
 
 
 class EncoderGraph(nn.Module):
@@ -65,50 +60,6 @@ class EncoderGraph(nn.Module):
         return self.vision(frames)
 
 
-class DenoiserGraph(nn.Module):
-    """Condition, the fused sampling loop and unnormalization: everything after the encoder."""
-
-    def __init__(self, policy: DiffusionPolicy, plan: SamplerPlan):
-        super().__init__()
-        self.denoiser = FusedDenoiser(policy.unet, plan)
-        zero = torch.zeros((), dtype=torch.float32)
-        affines = (("enc", policy.encoder_affine(zero)),)
-        affines += (("act", policy.normalizer.action._scale_offset(zero)),)
-        for name, (scale, offset) in affines:
-            self.register_buffer(f"{name}_scale", scale, persistent=False)
-            self.register_buffer(f"{name}_offset", offset, persistent=False)
-
-    def forward(self, features, encoders, noise):
-        lowdim = encoders * self.enc_scale + self.enc_offset
-        cond = torch.cat((features, lowdim), dim=-1).reshape(features.shape[0], -1)
-        chunk = self.denoiser(cond, noise)
-        return (chunk - self.act_offset) / self.act_scale
-
-
-def _export(module: nn.Module, args: tuple, path: Path, names, outputs, dynamic) -> None:
-    """torch's dynamo-based exporter, with a dynamic batch axis."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        program = torch.onnx.export(
-            module,
-            args,
-            dynamo=True,
-            input_names=list(names),
-            output_names=list(outputs),
-            dynamic_shapes=dynamic,
-            opset_version=OPSET,
-            verbose=False,
-        )
-    program.save(str(path), external_data=False)
-
-
-def _on_cpu(policy: DiffusionPolicy) -> DiffusionPolicy:
-    """The policy in eval mode on the CPU (a copy when it lives elsewhere)."""
-    if next(policy.parameters()).device.type != "cpu":
-        policy = copy.deepcopy(policy).cpu()
-    return policy.eval()
-
-
 def export_onnx(
     policy: DiffusionPolicy,
     out: str | Path,
@@ -119,18 +70,15 @@ def export_onnx(
 
     `stored_shape` (H, W) is the frame size the encoder graph takes (default: the camera's
     policy image, which the encoder resizes to the model's image_shape when they differ)."""
-    from ..device import CAMERA
-
     require_onnx("hannes export")
-    policy = _on_cpu(policy)
-    config = policy.config
+    policy = on_cpu(policy)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     h, w = stored_shape or (CAMERA.policy_height, CAMERA.policy_width)
-    plan = SamplerPlan.from_scheduler(make_sample_scheduler(policy), config.num_inference_steps)
+    plan = sampler_plan(policy)
     frames = torch.export.Dim("frames", min=1, max=4096)
     with torch.no_grad():
-        _export(
+        export_graph(
             EncoderGraph(policy),
             (torch.zeros((2, 3, h, w), dtype=torch.uint8),),
             out / ENCODER_FILE,
@@ -164,107 +112,9 @@ def export_onnx(
     return out
 
 
-def cache_dir() -> Path:
-    """Where exported denoisers are kept between runs ($HANNES_IMITATION_CACHE, else
-    ~/.cache/hannes-imitation)."""
-    root = os.environ.get("HANNES_IMITATION_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "hannes-imitation"
-
-
-def _fingerprint(policy: DiffusionPolicy, plan: SamplerPlan) -> str:
-    """Content hash of everything the denoiser graph depends on."""
-    h = hashlib.sha256()
-    h.update(json.dumps(policy.config.to_dict(), sort_keys=True).encode())
-    h.update(json.dumps(policy.normalizer.to_dict(), sort_keys=True).encode())
-    h.update(repr(plan).encode())
-    h.update(f"{torch.__version__} {OPSET} {FORMAT_VERSION}".encode())
-    for name, tensor in sorted(policy.unet.state_dict().items()):
-        h.update(name.encode())
-        h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-    return h.hexdigest()[:24]
-
-
-def export_denoiser(policy: DiffusionPolicy, plan: SamplerPlan, path: str | Path) -> Path:
-    """The denoiser graph alone (features, encoders, noise -> chunk in device units)."""
-    require_onnx("the ONNX denoiser")
-    path = Path(path)
-    policy = _on_cpu(policy)
-    config = policy.config
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    batch = torch.export.Dim("batch", min=1, max=1024)
-    with torch.no_grad():
-        _export(
-            DenoiserGraph(policy, plan).eval(),
-            (
-                torch.zeros((2, config.obs_steps, FEATURE_DIM)),
-                torch.zeros((2, config.obs_steps, 2)),
-                torch.zeros((plan.noise_draws, 2, config.horizon, 3)),
-            ),
-            tmp,
-            ["features", "encoders", "noise"],
-            ["chunk"],
-            {"features": {0: batch}, "encoders": {0: batch}, "noise": {1: batch}},
-        )
-    tmp.replace(path)  # atomic: a concurrent reader sees no half-written graph
-    return path
-
-
-class DenoiserSession:
-    """An ONNX Runtime session of the denoiser graph, called with torch tensors."""
-
-    def __init__(self, path: str | Path, threads: int = 1):
-        require_onnx("the ONNX runner", ("onnxruntime",))
-        self.session = _session(Path(path), threads)
-
-    def __call__(self, features, encoders, noise) -> torch.Tensor:
-        feed = {
-            "features": np.ascontiguousarray(features.cpu().numpy(), dtype=np.float32),
-            "encoders": np.ascontiguousarray(encoders.cpu().numpy(), dtype=np.float32),
-            "noise": np.ascontiguousarray(torch.as_tensor(noise).cpu().numpy(), dtype=np.float32),
-        }
-        return torch.from_numpy(self.session.run(None, feed)[0])
-
-
-def cached_denoiser(policy: DiffusionPolicy, plan: SamplerPlan) -> Path:
-    """The policy's denoiser graph, exported once per policy content and kept in `cache_dir`
-    (in a temporary folder when that cannot be written)."""
-    name = f"{_fingerprint(policy, plan)}.onnx"
-    path = cache_dir() / "denoisers" / name
-    if path.is_file():
-        return path
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        path = Path(tempfile.mkdtemp(prefix="hannes_denoiser_")) / name
-    return export_denoiser(policy, plan, path)
-
-
-def denoiser_session(policy: DiffusionPolicy, plan: SamplerPlan) -> DenoiserSession:
-    """The policy's denoiser on ONNX Runtime (see `cached_denoiser`)."""
-    return DenoiserSession(cached_denoiser(policy, plan))
-
-
-def _session(path: Path, threads: int):
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    options.log_severity_level = 3
-    # ORT's pool threads spin between runs by default, stealing the cores torch's own threads
-    # (or the control loop) need: eager torch with 2 threads went from ~0.2 s to ~2 s per
-    # prediction in a process holding a spinning 2-thread session on the 2-core machine.
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    options.add_session_config_entry("session.inter_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-
-
 def export_checkpoint(checkpoint: str | Path, out: str | Path, fmt: str = "onnx") -> Path:
     if fmt not in FORMATS:
         raise HannesError(f"unknown export format {fmt!r}; formats: {', '.join(FORMATS)}")
-    from .checkpoint import read_metadata
-
     meta = read_metadata(checkpoint)
     policy = load_policy(checkpoint)
     return export_onnx(policy, out, metadata=meta)
@@ -293,13 +143,11 @@ class OnnxPolicy(FeatureCachingPolicy):
         self.device = torch.device("cpu")
         self.frame_shape = tuple(meta["frame_shape"])
         threads = threads or torch.get_num_threads()
-        self.encoder = _session(folder / ENCODER_FILE, threads)
+        self.encoder = ort_session(folder / ENCODER_FILE, threads)
         # the loop's operations are tiny: one thread, no hand-offs to a pool
         self.denoiser = DenoiserSession(folder / DENOISER_FILE, 1)
 
     def encode(self, frames) -> torch.Tensor:
-        from .fast import as_frames
-
         frames = as_frames(frames)
         if tuple(frames.shape[1:]) != self.frame_shape:
             raise HannesError(
