@@ -1,11 +1,8 @@
-"""What every saved artefact shares: the code's commit, and folders replaced atomically."""
+"""What every saved artefact records: the commit of the code that wrote it."""
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
-from collections.abc import Callable, Sequence
 from pathlib import Path
 
 
@@ -23,23 +20,3 @@ def git_commit() -> str | None:
         return None
     commit = out.stdout.strip()
     return commit if out.returncode == 0 and commit else None
-
-
-def write_folder(path: str | Path, fill: Callable[[Path], None], keep: Sequence[str] = ()) -> Path:
-    """Write (or replace) a folder so readers see the old one or the new one, whole: `fill`
-    writes into a staging folder, which is renamed into place. Files named in `keep` are
-    carried over from the folder being replaced when `fill` did not write them."""
-    path = Path(path)
-    staging = path.with_name(f".{path.name}.writing-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    fill(staging)
-    for name in keep:
-        if (path / name).is_file() and not (staging / name).exists():
-            shutil.copy2(path / name, staging / name)
-    old = path.with_name(f".{path.name}.old-{os.getpid()}")
-    if path.exists():
-        path.rename(old)
-    staging.rename(path)
-    shutil.rmtree(old, ignore_errors=True)
-    return path

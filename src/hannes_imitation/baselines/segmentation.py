@@ -33,7 +33,8 @@ import numpy as np
 from .. import __version__
 from ..device import CAMERA, WRIST_FE, WRIST_PS_RANGE_DEG, wrist_fe_deg, wrist_fe_units
 from ..errors import HannesError
-from ..provenance import git_commit, write_folder
+from ..folders import write_folder_atomically
+from ..provenance import git_commit
 from ..tasks import UNSEEN_OBJECTS
 
 #: Pixel classes, in output-channel order.
@@ -522,12 +523,11 @@ def save_segmenter(model, config: SegmenterConfig, path: str | Path, extra: dict
         "extra": extra or {},
     }
 
-    def fill(folder: Path) -> None:
+    # keep the history and preview a previous run left beside the weights
+    with write_folder_atomically(path, keep=(HISTORY_FILE, PREVIEW_FILE)) as folder:
         save_model(model, str(folder / WEIGHTS_FILE))
         (folder / META_FILE).write_text(json.dumps(meta, indent=2))
-
-    # keep the history and preview a previous run left beside the weights
-    return write_folder(path, fill, keep=(HISTORY_FILE, PREVIEW_FILE))
+    return Path(path)
 
 
 def load_segmenter(path: str | Path, device: str = "cpu") -> Segmenter:

@@ -21,9 +21,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
 import re
-import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -36,6 +34,7 @@ from tqdm import tqdm
 
 from ..device import CAMERA, CONTROL_RATE_HZ, DOFS, ENCODED_DOFS
 from ..errors import HannesError
+from ..folders import write_folder_atomically
 from ..tasks import STORED_SCENARIO, scenario_of_label
 from .schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY, IMAGE_SHAPE
 from .store import DatasetStore, building_store
@@ -409,26 +408,6 @@ def _write_episodes(root: Path, rows: list[dict[str, Any]]) -> None:
     pq.write_table(pa.table(columns), str(path))
 
 
-def _staging(out: Path, overwrite: bool, what: str) -> Path:
-    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
-        raise HannesError(f"{out} already exists; choose a new path or pass --overwrite")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.with_name(f".{out.name}.{what}-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir()
-    return staging
-
-
-def _publish(staging: Path, out: Path) -> None:
-    if out.exists():
-        trash = out.with_name(f".{out.name}.replaced-{os.getpid()}")
-        out.rename(trash)
-        staging.rename(out)
-        shutil.rmtree(trash) if trash.is_dir() else trash.unlink()
-    else:
-        staging.rename(out)
-
-
 @dataclass
 class ExportSummary:
     path: Path
@@ -462,12 +441,10 @@ def export_lerobot(
     if store.n_episodes == 0:
         raise HannesError(f"{store_path} holds no episodes to export")
     out = Path(out_dir)
-    staging = _staging(out, overwrite, "exporting")
-    try:
+    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
+        raise HannesError(f"{out} already exists; choose a new path or pass --overwrite")
+    with write_folder_atomically(out, "exporting") as staging:
         summary = _export(store, staging, CODECS[codec], progress)
-        _publish(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     summary.path, summary.codec = out, codec
     return summary
 

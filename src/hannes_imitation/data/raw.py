@@ -16,7 +16,6 @@ staged under a hidden name and appears at its path only when complete.
 
 from __future__ import annotations
 
-import os
 import shutil
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ import zarr
 
 from ..device import CAMERA, DOFS, ENCODED_DOFS
 from ..errors import HannesError, RawDemoError
+from ..folders import staging_path
 from ..tasks import SCENARIO_FROM_STORED, VALID_STORED_SCENARIOS
 from .zarr_io import COMPRESSOR, open_group
 
@@ -142,8 +142,7 @@ class RawDemoWriter:
             raise HannesError(
                 f"label scenario must be one of {VALID_STORED_SCENARIOS}, got {label!r}"
             )
-        self._staging = self.path.with_name(f".{self.path.name}.recording-{os.getpid()}")
-        shutil.rmtree(self._staging, ignore_errors=True)
+        self._staging = staging_path(self.path, "recording")
         self._group = zarr.open_group(str(self._staging), mode="w", zarr_format=2)
         self._group.attrs["label"] = dict(label)
         camera = self._group.create_group(CAMERA_GROUP)

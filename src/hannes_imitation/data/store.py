@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import fcntl
 import json
-import os
-import shutil
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -20,6 +18,7 @@ import numpy as np
 import zarr
 
 from ..errors import HannesError, InvalidStoreError
+from ..folders import write_folder_atomically
 from ..tasks import SCENARIO_FROM_STORED, VALID_STORED_SCENARIOS, scenario_of_label
 from .check import StoreCheck, check_store
 from .schema import (
@@ -201,9 +200,7 @@ class StoreWriter:
         path = Path(path)
         if path.exists():
             raise HannesError(f"{path} already exists; choose a new path or remove it")
-        staging = path.with_name(f".{path.name}.creating-{os.getpid()}")
-        shutil.rmtree(staging, ignore_errors=True)
-        try:
+        with write_folder_atomically(path, "creating", create=False) as staging:
             group = zarr.open_group(str(staging), mode="w", zarr_format=2)
             data, meta = group.create_group(DATA_GROUP), group.create_group(META_GROUP)
             data.create_array(
@@ -229,9 +226,6 @@ class StoreWriter:
                 compressors=COMPRESSOR,
             )
             group.attrs.update({SCHEMA_ATTR: CURRENT_SCHEMA, LABEL_ATTR: []})
-            staging.rename(path)
-        finally:
-            shutil.rmtree(staging, ignore_errors=True)
         return cls(path)
 
     @classmethod
@@ -299,18 +293,8 @@ def building_store(path: str | Path, *, overwrite: bool = False) -> Iterator[Sto
     path = Path(path)
     if path.exists() and not overwrite:
         raise HannesError(f"{path} already exists; pass --overwrite to replace it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = path.with_name(f".{path.name}.building-{os.getpid()}")
-    shutil.rmtree(staging, ignore_errors=True)
-    try:
-        with StoreWriter.create(staging) as writer:
-            yield writer
-        if path.exists():
-            trash = path.with_name(f".{path.name}.replaced-{os.getpid()}")
-            path.rename(trash)
-            staging.rename(path)
-            shutil.rmtree(trash)
-        else:
-            staging.rename(path)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    with (
+        write_folder_atomically(path, "building", create=False) as staging,
+        StoreWriter.create(staging) as writer,
+    ):
+        yield writer

@@ -18,7 +18,8 @@ from safetensors.torch import load_model, save_model
 from .. import __version__
 from ..device import CAMERA, DOFS, ENCODED_DOFS
 from ..errors import HannesError
-from ..provenance import git_commit, write_folder
+from ..folders import write_folder_atomically
+from ..provenance import git_commit
 from .config import PolicyConfig
 from .diffusion import DiffusionPolicy
 from .normalizer import PolicyNormalizer
@@ -70,11 +71,10 @@ def save_policy(
     """Write (or replace) a checkpoint folder; readers see the old or the new one, whole."""
     meta = policy_metadata(policy, dataset_fingerprint, extra)
 
-    def fill(folder: Path) -> None:
+    with write_folder_atomically(path) as folder:
         save_model(policy, str(folder / WEIGHTS_FILE))
         (folder / META_FILE).write_text(json.dumps(meta, indent=2))
-
-    return write_folder(path, fill)
+    return Path(path)
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:
