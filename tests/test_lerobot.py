@@ -32,6 +32,7 @@ from hannes_imitation.data.lerobot import (  # noqa: E402
 from hannes_imitation.data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_SHAPE  # noqa: E402
 from hannes_imitation.data.store import DatasetStore, StoreWriter  # noqa: E402
 from hannes_imitation.errors import HannesError  # noqa: E402
+from hannes_imitation.extras import EXTRA_MODULES  # noqa: E402
 from tiny_store import write_tiny_store  # noqa: E402
 
 LENGTHS = [20, 25, 9, 30]
@@ -123,6 +124,12 @@ def test_lossy_round_trip_through_the_cli(store, tmp_path, capsys):
     # An existing output is refused unless replaced on purpose.
     assert main(["dataset", "export-lerobot", str(store), str(out), "--quiet"]) == 2
     assert main(["dataset", "export-lerobot", str(store), str(out), "--overwrite", "--quiet"]) == 0
+
+
+def test_missing_interop_packages_give_a_clear_message(store, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(EXTRA_MODULES, "interop", ("pyarrow", "no_such_module_xyz"))
+    assert main(["dataset", "export-lerobot", str(store), str(tmp_path / "out"), "--quiet"]) == 2
+    assert "needs the interop extra (no_such_module_xyz missing)" in capsys.readouterr().err
 
 
 def test_many_files_and_labels_from_tasks(store, tmp_path, monkeypatch):

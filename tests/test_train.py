@@ -15,6 +15,7 @@ import torch
 
 from hannes_imitation.cli import main
 from hannes_imitation.errors import HannesError
+from hannes_imitation.extras import EXTRA_MODULES
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.precision import resolve_precision
@@ -241,7 +242,7 @@ def test_cli_trains_and_reports_bad_input_with_exit_2(store, tmp_path, capsys):
 
 
 def test_missing_policy_packages_give_a_clear_message(monkeypatch, tmp_path, capsys):
-    monkeypatch.setattr("hannes_imitation.train.POLICY_MODULES", ("torch", "no_such_module_xyz"))
+    monkeypatch.setitem(EXTRA_MODULES, "policy", ("torch", "no_such_module_xyz"))
     assert main(["train", "--dataset", "x", "--out", str(tmp_path / "run")]) == 2
     assert "needs the policy extra (no_such_module_xyz missing)" in capsys.readouterr().err
 

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import HannesError
+from .extras import require_extra
 
 DEFAULT_RUNS = 200
 PRECISION_NAMES = {"no": "fp32", "bf16": "bf16"}
@@ -448,9 +449,7 @@ def _fmt_load(load) -> str:
 
 
 def _cmd_bench(args) -> int:
-    from .train import require_policy_extra
-
-    require_policy_extra("bench")
+    require_extra("policy", "bench")
     if args.threads < 1 or args.runs < 1 or args.train_steps < 0:
         raise HannesError("--threads and --runs must be >= 1, --train-steps >= 0")
     # with --json, stdout holds the JSON only and progress goes to stderr
@@ -481,9 +480,7 @@ def register(commands) -> None:
 
 
 def _cmd_export(args) -> int:
-    from .train import require_policy_extra
-
-    require_policy_extra("export")
+    require_extra("policy", "export")
     if args.format not in EXPORT_FORMATS:
         raise HannesError(
             f"unknown export format {args.format!r}; formats: {', '.join(EXPORT_FORMATS)}"

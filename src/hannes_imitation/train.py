@@ -35,7 +35,6 @@ torch and accelerate are imported inside the functions so that the rest of the C
 from __future__ import annotations
 
 import functools
-import importlib.util
 import json
 import os
 import sys
@@ -46,6 +45,7 @@ from typing import Any
 
 from .device import DOFS
 from .errors import HannesError
+from .extras import require_extra
 from .policy.config import PRESETS, PolicyConfig, preset
 
 RUN_FILE, CONFIG_FILE, SPLIT_FILE, HISTORY_FILE = (
@@ -55,7 +55,6 @@ RUN_FILE, CONFIG_FILE, SPLIT_FILE, HISTORY_FILE = (
     "history.jsonl",
 )
 LAST, BEST, STATE_FILE = "checkpoints/last", "checkpoints/best", "training_state.pt"
-POLICY_MODULES = ("torch", "torchvision", "diffusers", "safetensors", "tensorboard", "accelerate")
 VAL_SEED_OFFSET = 1_000_003  # validation noise: fixed per run, independent of training RNG
 PROCESS_GROUP_TIMEOUT_S = 2 * 3600  # the other processes wait while the main one validates
 
@@ -66,16 +65,6 @@ class TrainResult:
     epochs_done: int
     history: list[dict[str, Any]] = field(default_factory=list)
     best_val_action_error: float = float("inf")
-
-
-def require_policy_extra(command: str) -> None:
-    """A clear message instead of an ImportError when the policy's packages are missing."""
-    missing = [m for m in POLICY_MODULES if importlib.util.find_spec(m) is None]
-    if missing:
-        raise HannesError(
-            f"hannes {command} needs the policy extra ({', '.join(missing)} missing): "
-            "run scripts/setup.sh, or pip install torch torchvision, then -e '.[policy]'"
-        )
 
 
 def resolve_device(device: str):
@@ -559,7 +548,7 @@ def _save_state(
 
 
 def _cmd_train(args) -> int:
-    require_policy_extra("train")
+    require_extra("policy", "train")
     if args.resume:
         if args.set or args.preset:
             raise HannesError("--resume continues a run with its own config: drop --preset/--set")

@@ -18,6 +18,7 @@ import numpy as np
 
 from .device import DOFS
 from .errors import HannesError
+from .extras import require_extra
 from .tasks import SCENARIO_TITLE, SCENARIOS
 
 DOF_COLOURS = {"hand": "red", "wrist_FE": "green", "wrist_PS": "navy"}
@@ -313,9 +314,7 @@ def format_summary(report: dict) -> str:
 
 
 def _cmd_validate(args) -> int:
-    from .train import require_policy_extra
-
-    require_policy_extra("validate")
+    require_extra("policy", "validate")
     report = validate(
         args.checkpoint, args.dataset, args.out, args.episodes, args.seed, args.device
     )

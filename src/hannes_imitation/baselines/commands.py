@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import argparse
 
+from ..extras import require_extra
+
 
 def _cmd_train_segmenter(args) -> int:
-    from ..train import require_policy_extra
     from .segmentation import PREVIEW_FILE, train_segmenter
 
-    require_policy_extra("baseline train-segmenter")
+    require_extra("policy", "baseline train-segmenter")
     result = train_segmenter(
         args.out,
         frames=args.frames,

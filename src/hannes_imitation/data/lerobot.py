@@ -19,7 +19,6 @@ pyarrow and PyAV come with the `interop` extra.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
 from collections.abc import Iterator
@@ -34,6 +33,7 @@ from tqdm import tqdm
 
 from ..device import CAMERA, CONTROL_RATE_HZ, DOFS, ENCODED_DOFS
 from ..errors import HannesError
+from ..extras import require_extra
 from ..folders import write_folder_atomically
 from ..tasks import STORED_SCENARIO, scenario_of_label
 from .schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY, IMAGE_SHAPE
@@ -68,8 +68,6 @@ TASK_TEMPLATES: dict[str, str] = {
 }
 UNNAMED_OBJECT = "object"
 
-INTEROP_MODULES = ("pyarrow", "av")
-
 
 @dataclass(frozen=True)
 class VideoCodec:
@@ -88,16 +86,6 @@ CODECS: dict[str, VideoCodec] = {
     "lossless": VideoCodec("libx264rgb", "h264", "rgb24", {"qp": "0", "g": "2"}, True),
 }
 DEFAULT_CODEC = "h264"
-
-
-def require_interop(command: str) -> None:
-    """A clear message instead of an ImportError when pyarrow or PyAV is missing."""
-    missing = [m for m in INTEROP_MODULES if importlib.util.find_spec(m) is None]
-    if missing:
-        raise HannesError(
-            f"hannes {command} needs the interop extra ({', '.join(missing)} missing): "
-            "pip install -e '.[interop]' (or pip install pyarrow av)"
-        )
 
 
 def task_of_label(label: dict) -> str:
@@ -434,7 +422,7 @@ def export_lerobot(
     progress: bool = False,
 ) -> ExportSummary:
     """Write a store as a LeRobot v3.0 dataset folder (it appears at `out_dir` only when whole)."""
-    require_interop("dataset export-lerobot")
+    require_extra("interop", "dataset export-lerobot")
     if codec not in CODECS:
         raise HannesError(f"unknown codec {codec!r}; choose one of {', '.join(CODECS)}")
     store = DatasetStore(store_path)
@@ -666,7 +654,7 @@ def import_lerobot(
     """Build a store from a LeRobot v3.0 dataset whose features are this project's (palm
     camera, 2-d state, 3-d action). Labels come from the `hannes_label` column when present,
     else from the task sentence, else from `scenario` (a user-facing scenario name)."""
-    require_interop("dataset import-lerobot")
+    require_extra("interop", "dataset import-lerobot")
     root = Path(src_dir)
     info = _read_json(root / INFO_PATH)
     version = str(info.get("codebase_version", ""))

@@ -36,6 +36,7 @@ from typing import Any
 from ..data.schema import ENCODER_KEYS
 from ..device import DOFS
 from ..errors import HannesError
+from ..extras import require_extra
 
 IMAGE_KEY = "image_in_hand"  # the authors' rgb observation key
 ACTION_KEY = "action"
@@ -715,9 +716,7 @@ def register(commands) -> None:
 
 
 def _cmd_import_checkpoint(args) -> int:
-    from ..train import require_policy_extra
-
-    require_policy_extra("import-checkpoint")
+    require_extra("policy", "import-checkpoint")
     report = import_authors_checkpoint(
         args.checkpoint,
         args.out,
