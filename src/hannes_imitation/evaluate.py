@@ -286,11 +286,27 @@ def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
     }
 
 
-def _pct(entry: dict) -> str:
-    if not entry["trials"]:
+#: How a success rate is written: with its 95 % Wilson interval (`hannes eval`'s results.md,
+#: and "range" in docs/results.md) or with its counts (`hannes demo`'s summary).
+RATE_STYLES = {
+    "interval": "{rate:.0f} % [{low:.0f}, {high:.0f}]",
+    "range": "{rate:.0f} % [{low:.0f}–{high:.0f}]",
+    "count": "{rate:.0f} % ({successes}/{trials})",
+}
+
+
+def format_rate(entry: dict | None, style: str = "interval") -> str:
+    """A success rate of the report's table (see `_cells`) in percent, "–" where none was tried."""
+    if not entry or not entry["trials"]:
         return "–"
-    lo, hi = entry["ci95"]
-    return f"{100 * entry['rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}]"
+    low, high = entry["ci95"]
+    return RATE_STYLES[style].format(
+        rate=100 * entry["rate"],
+        low=100 * low,
+        high=100 * high,
+        successes=entry["successes"],
+        trials=entry["trials"],
+    )
 
 
 def _timing(outcomes: Sequence[TrialOutcome]) -> dict:
@@ -329,17 +345,17 @@ def write_markdown(report: dict, path: Path) -> None:
             f"| {o} | " + " | ".join(f"{c['successes']}/{c['trials']}" for c in cells) + " |"
         )
     lines.append(
-        "| **rate** | " + " | ".join(_pct(table["scenarios"][s]) for s in scenarios) + " |"
+        "| **rate** | " + " | ".join(format_rate(table["scenarios"][s]) for s in scenarios) + " |"
     )
     lines += [
         f"| wrist right when closing (palm within {WRIST_TOLERANCE_DEG:.0f}° of the plan) | "
-        + " | ".join(_pct(table["wrist"][s]) for s in scenarios)
+        + " | ".join(format_rate(table["wrist"][s]) for s in scenarios)
         + " |"
     ]
     if table.get("criterion"):
         lines += [
             "| paper's criterion (tracking + final wrist) | "
-            + " | ".join(_pct(table["criterion"][s]) for s in scenarios)
+            + " | ".join(format_rate(table["criterion"][s]) for s in scenarios)
             + " |"
         ]
     timing = report["timing"]
@@ -354,7 +370,7 @@ def write_markdown(report: dict, path: Path) -> None:
             )
     lines += [
         "",
-        f"Overall: {_pct(table['overall'])} ({table['overall']['successes']}/"
+        f"Overall: {format_rate(table['overall'])} ({table['overall']['successes']}/"
         f"{table['overall']['trials']}); sim_invalid trials (failures above): "
         f"{table['sim_invalid']}.",
         *(

@@ -180,19 +180,16 @@ def load_report(out: Path, name: str) -> dict | None:
 
 def summary_table(out: Path) -> str:
     """One line per evaluation: success per scenario and overall."""
+    from .evaluate import format_rate
+
     lines = ["| evaluation | " + " | ".join(SCENARIOS) + " | overall |", "|---" * 5 + "|"]
     for name in sorted(p.name for p in out.iterdir() if (p / "results.json").exists()):
         report = load_report(out, name)
         table = report["table"]
-        cells = [_rate(table["scenarios"].get(s)) for s in SCENARIOS]
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {_rate(table['overall'])} |")
+        cells = [format_rate(table["scenarios"].get(s), "count") for s in SCENARIOS]
+        overall = format_rate(table["overall"], "count")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {overall} |")
     return "\n".join(lines)
-
-
-def _rate(entry: dict | None) -> str:
-    if not entry or not entry["trials"]:
-        return "–"
-    return f"{100 * entry['rate']:.0f} % ({entry['successes']}/{entry['trials']})"
 
 
 def record_and_merge(out: Path, seed: int, demos: int = 3) -> None:

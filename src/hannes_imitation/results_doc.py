@@ -12,6 +12,8 @@ import shutil
 import time
 from pathlib import Path
 
+from .evaluate import format_rate
+from .pipeline import load_report
 from .tasks import SCENARIOS
 
 # The paper's Tables II and III (successes out of 10 on the physical hand) and Table IV (%).
@@ -43,16 +45,8 @@ PAPER_TABLE_IV = {"policy": (68, 74, 86), "visual_servo": (92, 80, 16)}
 TARGETS = {"policy_seen": 0.85, "policy_unseen": 0.80}
 
 
-def _load(out: Path, name: str) -> dict | None:
-    path = out / name / "results.json"
-    return json.loads(path.read_text()) if path.exists() else None
-
-
 def _pct(entry: dict | None) -> str:
-    if not entry or not entry["trials"]:
-        return "–"
-    lo, hi = entry["ci95"]
-    return f"{100 * entry['rate']:.0f} % [{100 * lo:.0f}–{100 * hi:.0f}]"
+    return format_rate(entry, "range")
 
 
 def _paper_rate(table: dict, column: int) -> str:
@@ -61,7 +55,7 @@ def _paper_rate(table: dict, column: int) -> str:
 
 
 def _object_table(out: Path, name: str, paper: dict, title: str, images: Path) -> list[str]:
-    report = _load(out, name)
+    report = load_report(out, name)
     if report is None:
         return [f"### {title}", "", "(not run)", ""]
     cells = report["table"]["cells"]
@@ -144,7 +138,7 @@ def plot_comparison(out: Path, path: Path) -> Path | None:
         ("policy_unseen", "Diffusion Policy", PAPER_TABLE_IV["policy"], "tab:red"),
         ("visual_servo_unseen", "visual servo", PAPER_TABLE_IV["visual_servo"], "tab:blue"),
     ):
-        report = _load(out, name)
+        report = load_report(out, name)
         if report is not None:
             series.append((label, report["table"]["scenarios"], paper, colour))
     if not series:
@@ -190,7 +184,7 @@ def plot_comparison(out: Path, path: Path) -> Path | None:
 
 
 def _comparison(out: Path, images: Path) -> list[str]:
-    policy, servo = _load(out, "policy_unseen"), _load(out, "visual_servo_unseen")
+    policy, servo = load_report(out, "policy_unseen"), load_report(out, "visual_servo_unseen")
     figure = plot_comparison(out, images / "results_table_iv.png")
     lines = [f"![Table IV](images/{figure.name})", ""] if figure else []
     lines += [
@@ -242,7 +236,7 @@ def _all_policies(out: Path) -> list[str]:
         "|---" * (3 + len(SCENARIOS)) + "|",
     ]
     for name, who, objects in EVALUATIONS:
-        report = _load(out, name)
+        report = load_report(out, name)
         if report is None:
             continue
         table = report["table"]
@@ -257,7 +251,7 @@ def _all_policies(out: Path) -> list[str]:
 def _targets(out: Path) -> list[str]:
     lines = []
     for name, target in TARGETS.items():
-        report = _load(out, name)
+        report = load_report(out, name)
         if report is None:
             continue
         rate = report["table"]["overall"]["rate"] or 0.0
@@ -265,7 +259,7 @@ def _targets(out: Path) -> list[str]:
         lines.append(
             f"- {name}: {100 * rate:.0f} % against a target of {100 * target:.0f} %: {verdict}."
         )
-    policy, servo = _load(out, "policy_unseen"), _load(out, "visual_servo_unseen")
+    policy, servo = load_report(out, "policy_unseen"), load_report(out, "visual_servo_unseen")
     handover = [r and r["table"]["scenarios"].get("handover") for r in (policy, servo)]
     if all(handover):
         p, v = (h["rate"] or 0.0 for h in handover)
