@@ -54,7 +54,7 @@ def palm_object_distance(sim: GraspSim) -> float:
 def approach(scenario: str, object_name: str, seed: int):
     """Policy frames and palm-object distances of an expert trial up to its closing step."""
     sim = GraspSim(scenario, object_name, seed)
-    expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
+    expert = ScriptedExpert.for_trial(sim, seed)
     observation, frames, distances = sim.observe(), [], []
     while not sim.done:
         command = expert.act(sim)

@@ -33,7 +33,7 @@ def expert_trial(job: tuple[str, str, int]) -> tuple[str, str, int, bool, str | 
     sim = GraspSim(
         scenario, object_name, episode_seed(0, scenario, object_name, index), camera=False
     )
-    expert = ScriptedExpert(sim, np.random.default_rng(sim.seed + 1))
+    expert = ScriptedExpert.for_trial(sim, sim.seed)
     while not sim.done and not sim.status.success:
         sim.step(expert.act(sim))
     return scenario, object_name, index, sim.status.success, sim.status.sim_invalid

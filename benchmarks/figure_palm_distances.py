@@ -31,7 +31,7 @@ ZOOM = 3
 def trial_frames(scenario: str, object_name: str, seed: int):
     """Policy frames and distances of an expert trial until the hand has closed on the object."""
     sim = GraspSim(scenario, object_name, seed)
-    expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
+    expert = ScriptedExpert.for_trial(sim, seed)
     observation, frames, distances = sim.observe(), [], []
     while not sim.done and not sim.user.lifting:
         frames.append(observation.image)

@@ -32,7 +32,6 @@ DEFAULT_SEED = 1000
 BUILT_IN_POLICIES = ("expert", "replay", "naive", "wrong-wrist", "random")
 GROUND_TRUTH = "ground-truth"  # visual-servo:ground-truth servos on the simulation's true masks
 LIFT_OBSERVED_S = 2.0  # a trial ends this long into the user's lift when nothing was lifted
-TAIL_AFTER_SUCCESS_S = 0.5
 Z95 = 1.959963984540054
 
 
@@ -160,17 +159,24 @@ def run_trial(job: TrialJob) -> TrialOutcome:
 
     from .control.controller import Controller, ControllerOptions
     from .control.trial_store import TrialStore
-    from .sim.backend import SimCamera, SimClock, SimProsthesis, SimulatedUserInput, SimWorld
-    from .sim.collect import episode_seed, file_objects
-    from .sim.env import CLOSING_UNITS, EPISODE_SECONDS, WRIST_TOLERANCE_DEG, GraspSim
+    from .sim.backend import SimTrial, trial_scene
+    from .sim.collect import file_objects
+    from .sim.env import (
+        CLOSING_UNITS,
+        EPISODE_SECONDS,
+        TAIL_AFTER_SUCCESS_S,
+        WRIST_TOLERANCE_DEG,
+    )
     from .sim.render import trial_panel, write_panels
 
     torch.set_num_threads(job.threads)
-    trial_seed = episode_seed(job.seed, job.scenario, job.object_name, job.index)
-    sim = GraspSim(
-        job.scenario, job.object_name, trial_seed, objects=file_objects(job.objects_file)
+    scene = trial_scene(
+        job.scenario, job.object_name, job.seed, job.index, objects=file_objects(job.objects_file)
     )
-    world = SimWorld(sim)
+    trial = SimTrial(
+        scene, end_after_success_s=TAIL_AFTER_SUCCESS_S, lift_observed_s=LIFT_OBSERVED_S
+    )
+    sim, trial_seed = trial.sim, scene.seed
     policy = make_policy(job, sim, trial_seed)
     label = {
         "scenario": job.scenario,
@@ -184,7 +190,6 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         name = f"{job.scenario}_{job.object_name}_{job.index:03d}"
         writer = TrialStore(job.trial_store).begin(label, name=name)
     panels: list[np.ndarray] = []
-    success_at: list[float] = []
     wrist_at_close: list[float] = []
     close_started: list[float] = []
 
@@ -196,32 +201,20 @@ def run_trial(job: TrialJob) -> TrialOutcome:
             writer.add_tick(tick)
         if job.video:
             panels.append(trial_panel(sim, tick.frame.image))
-        if sim.status.success and not success_at:
-            success_at.append(sim.time)
 
-    def should_end() -> str | None:
-        if sim.status.sim_invalid:
-            return "sim_invalid"
-        if success_at and sim.time - success_at[0] >= TAIL_AFTER_SUCCESS_S:
-            return "success"
-        if sim.user.lifting and sim.time - sim.user.lift_started > LIFT_OBSERVED_S:
-            return "lifted without the object"
-        return None
-
-    prosthesis = SimProsthesis(world)
     controller = Controller(
         policy,
-        prosthesis,
-        SimCamera(world),
-        SimClock(world),
+        trial.prosthesis,
+        trial.camera,
+        trial.clock,
         ControllerOptions(episode_s=EPISODE_SECONDS, latency=job.latency),
-        user=SimulatedUserInput(world, closes_hand=not policy.controls_hand),
+        user=trial.user(closes_hand=not policy.controls_hand),
         on_tick=on_tick,
         on_chunk=writer.add_chunk if writer is not None else None,
-        should_end=should_end,
+        should_end=trial.should_end,
     )
     try:
-        with prosthesis:
+        with trial.prosthesis:
             result = controller.run_trial()
     finally:
         sim.close()
@@ -246,7 +239,7 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         trial_seed,
         bool(sim.status.success),
         sim.status.sim_invalid,
-        success_at[0] if success_at else None,
+        trial.success.seen_at,
         result.end,
         summary,
         extra,

@@ -15,11 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..device import DOFS, ENCODED_DOFS, TELEOP_KEYS, TRIAL_START_KEY, KeyAction
+from ..device import DOFS, ENCODED_DOFS, TRIAL_START_KEY
 from ..errors import HannesError
 from .controller import Controller, ControllerOptions, Tick, UserInput
 from .interfaces import Camera, Clock, Prosthesis
-from .safety import PS_INDEX
 from .teleop import KeyEvent, Teleop
 
 
@@ -59,62 +58,6 @@ class Device:
     should_end: Callable[[], str | None] = lambda: None
     close: Callable[[], None] = lambda: None
     simulated: bool = False
-
-
-class ExpertKeys:
-    """The scripted expert playing the keyboard: its commands turned into the key presses and
-    releases that produce them (Enter starts each trial and stops it after success)."""
-
-    def __init__(self, world, tail_s: float = 0.5):
-        self.world, self.tail_s = world, tail_s
-        self._started = False
-        self._expert = None
-        self._held: str | None = None
-        self._success_at: float | None = None
-
-    def new_trial(self) -> None:
-        from ..sim.expert import ScriptedExpert
-
-        sim = self.world.sim
-        self._expert = ScriptedExpert(sim, np.random.default_rng(sim.seed + 1))
-        self._started, self._held, self._success_at = False, None, None
-        self._last = np.array([sim.hand_setpoint, sim.fe_setpoint, 0.0])
-
-    def poll(self, now: float) -> list[KeyEvent]:
-        if not self._started:
-            self._started = True
-            return [KeyEvent(now, TRIAL_START_KEY, True)]
-        sim = self.world.sim
-        if sim.status.success and self._success_at is None:
-            self._success_at = now
-        if self._success_at is not None and now - self._success_at >= self.tail_s:
-            self._success_at = np.inf  # press once
-            return [KeyEvent(now, TRIAL_START_KEY, True)]
-        command = self._expert.act(sim)
-        events = []
-        for i, dof in enumerate(DOFS):
-            for key, binding in TELEOP_KEYS.items():
-                if binding.dof is not dof:
-                    continue
-                if binding.action is KeyAction.STEP:
-                    presses = round((command[i] - self._last[i]) / binding.value)
-                    events += [KeyEvent(now, key, True)] * max(presses, 0)
-        wanted = next(
-            (
-                k
-                for k, b in TELEOP_KEYS.items()
-                if b.action is KeyAction.HOLD_VELOCITY and b.value == command[PS_INDEX]
-            ),
-            None,
-        )
-        if wanted != self._held:
-            if self._held:
-                events.append(KeyEvent(now, self._held, False))
-            if wanted:
-                events.append(KeyEvent(now, wanted, True))
-            self._held = wanted
-        self._last = command
-        return events
 
 
 class EnterEachTrial:

@@ -9,6 +9,7 @@ the hand once the forearm has arrived.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -16,8 +17,13 @@ import numpy as np
 from ..control.controller import HAND_INDEX, UserInput
 from ..control.interfaces import ActionChunk, Frame, PolicyObservation, Prosthesis, ProsthesisState
 from ..control.safety import PS_INDEX
-from ..device import DOFS, HAND
-from .env import GraspSim
+from ..control.session import Device, EnterEachTrial
+from ..control.teleop import KeyEvent, ScriptedKeys
+from ..device import DOFS, HAND, TELEOP_KEYS, TRIAL_START_KEY, KeyAction
+from ..errors import HannesError
+from ..tasks import STORED_SCENARIO
+from .collect import episode_seed
+from .env import TAIL_AFTER_SUCCESS_S, GraspSim, SuccessTail
 from .expert import CLOSE_DISTANCE_M, STEP_UNITS, ScriptedExpert
 from .grasp import opposite_preset
 
@@ -112,6 +118,122 @@ class SimulatedUserInput(UserInput):
         return {HAND_INDEX: float(min(hand, HAND.high))}
 
 
+def trial_scene(scenario: str, object_name: str, base_seed: int, index: int, **options) -> GraspSim:
+    """The scene of trial `index` of an object in a scenario, drawn from the trial's seed;
+    `options` go to `GraspSim` (raw_frames, objects)."""
+    seed = episode_seed(base_seed, scenario, object_name, index)
+    return GraspSim(scenario, object_name, seed, **options)
+
+
+class SimTrial:
+    """What the controller runs a simulated trial on: the world and the prosthesis, camera and
+    clock on it, the simulated user, and when the trial ends beyond the time limit (the physics
+    went wrong; `end_after_success_s` after the success; `lift_observed_s` into a lift that
+    lifted nothing). `hannes eval` makes one a trial; the simulated device makes one a session
+    and loads each trial's scene into it."""
+
+    def __init__(
+        self,
+        sim: GraspSim,
+        *,
+        end_after_success_s: float | None = None,
+        lift_observed_s: float | None = None,
+    ):
+        self.world = SimWorld(sim)
+        self.prosthesis = SimProsthesis(self.world)
+        self.camera = SimCamera(self.world)
+        self.clock = SimClock(self.world)
+        self.end_after_success_s, self.lift_observed_s = end_after_success_s, lift_observed_s
+        self.success = self._success_tail()
+
+    def _success_tail(self) -> SuccessTail | None:
+        if self.end_after_success_s is None:
+            return None
+        return SuccessTail(self.end_after_success_s)
+
+    @property
+    def sim(self) -> GraspSim:
+        return self.world.sim
+
+    def load(self, sim: GraspSim) -> None:
+        """The next trial: its scene replaces (and closes) the current one."""
+        self.world.sim.close()
+        self.world.load(sim)
+        self.success = self._success_tail()
+
+    def user(self, closes_hand: bool) -> SimulatedUserInput:
+        """The simulated user of one trial (it closes the hand for wrist-only policies)."""
+        return SimulatedUserInput(self.world, closes_hand=closes_hand)
+
+    def should_end(self) -> str | None:
+        sim = self.sim
+        if sim.status.sim_invalid:
+            return "sim_invalid"
+        if self.success is not None and self.success.over(sim):
+            return "success"
+        if (
+            self.lift_observed_s is not None
+            and sim.user.lifting
+            and sim.time - sim.user.lift_started > self.lift_observed_s
+        ):
+            return "lifted without the object"
+        return None
+
+
+class ExpertKeys:
+    """The scripted expert playing the keyboard: its commands turned into the key presses and
+    releases that produce them (Enter starts each trial and stops it after success)."""
+
+    def __init__(self, world: SimWorld, tail_s: float = TAIL_AFTER_SUCCESS_S):
+        self.world, self.tail_s = world, tail_s
+        self._started = False
+        self._expert = None
+        self._held: str | None = None
+        self._success: SuccessTail | None = None
+        self._stop_sent = False
+
+    def new_trial(self) -> None:
+        sim = self.world.sim
+        self._expert = ScriptedExpert.for_trial(sim, sim.seed)
+        self._started, self._held = False, None
+        self._success, self._stop_sent = SuccessTail(self.tail_s), False
+        self._last = np.array([sim.hand_setpoint, sim.fe_setpoint, 0.0])
+
+    def poll(self, now: float) -> list[KeyEvent]:
+        if not self._started:
+            self._started = True
+            return [KeyEvent(now, TRIAL_START_KEY, True)]
+        sim = self.world.sim
+        if not self._stop_sent and self._success.over(sim, now):
+            self._stop_sent = True  # press once
+            return [KeyEvent(now, TRIAL_START_KEY, True)]
+        command = self._expert.act(sim)
+        events = []
+        for i, dof in enumerate(DOFS):
+            for key, binding in TELEOP_KEYS.items():
+                if binding.dof is not dof:
+                    continue
+                if binding.action is KeyAction.STEP:
+                    presses = round((command[i] - self._last[i]) / binding.value)
+                    events += [KeyEvent(now, key, True)] * max(presses, 0)
+        wanted = next(
+            (
+                k
+                for k, b in TELEOP_KEYS.items()
+                if b.action is KeyAction.HOLD_VELOCITY and b.value == command[PS_INDEX]
+            ),
+            None,
+        )
+        if wanted != self._held:
+            if self._held:
+                events.append(KeyEvent(now, self._held, False))
+            if wanted:
+                events.append(KeyEvent(now, wanted, True))
+            self._held = wanted
+        self._last = command
+        return events
+
+
 class ExpertPolicy:
     """The scripted expert behind the policy protocol: privileged (it reads the simulation's
     true state), so closed-loop runs of it show what the controller and filter cost.
@@ -127,7 +249,7 @@ class ExpertPolicy:
         self.reset()
 
     def reset(self) -> None:
-        self.expert = ScriptedExpert(self.sim, np.random.default_rng(self.seed + 1), self.plan)
+        self.expert = ScriptedExpert.for_trial(self.sim, self.seed, self.plan)
 
     def predict(self, observation: PolicyObservation) -> ActionChunk:
         return ActionChunk.held(self.expert.act(self.sim), observation.time)
@@ -146,23 +268,13 @@ def sim_device(
     """A session `Device` in the simulation: trial k is a new scene of objects[k % n]; keys are
     "expert" (the scripted expert at the keyboard), "enter" (Enter once per trial) or a JSON
     file of [time, key, pressed] events replayed in every trial (times from the trial start)."""
-    import json
 
-    from ..control.session import Device, EnterEachTrial, ExpertKeys
-    from ..control.teleop import ScriptedKeys
-    from ..errors import HannesError
-    from ..tasks import STORED_SCENARIO
-    from .collect import episode_seed
+    def scene(k: int) -> GraspSim:
+        return trial_scene(scenario, objects[k % len(objects)], seed, k, raw_frames=raw_frames)
 
-    def build(k: int) -> GraspSim:
-        name = objects[k % len(objects)]
-        return GraspSim(
-            scenario, name, episode_seed(seed, scenario, name, k), raw_frames=raw_frames
-        )
-
-    world = SimWorld(build(0))
+    trial = SimTrial(scene(0), end_after_success_s=end_after_success_s)
     if keys == "expert":
-        source = ExpertKeys(world)
+        source = ExpertKeys(trial.world)
     elif keys == "enter":
         source = EnterEachTrial()
     else:
@@ -176,10 +288,9 @@ def sim_device(
 
     def next_trial(k: int) -> dict:
         if k:
-            world.sim.close()
-            world.load(build(k))
+            trial.load(scene(k))
         source.new_trial()
-        sim = world.sim
+        sim = trial.sim
         return {
             "scenario": STORED_SCENARIO[scenario],
             "object": sim.object_name,
@@ -188,31 +299,15 @@ def sim_device(
             "source": "sim",
         }
 
-    success_at: list[float] = []
-
-    def should_end() -> str | None:
-        sim = world.sim
-        if sim.status.sim_invalid:
-            return "sim_invalid"
-        if end_after_success_s is None:
-            return None
-        if not sim.status.success:
-            success_at.clear()
-        elif not success_at:
-            success_at.append(sim.time)
-        elif sim.time - success_at[0] >= end_after_success_s:
-            return "success"
-        return None
-
     return Device(
-        prosthesis=SimProsthesis(world),
-        camera=SimCamera(world),
-        clock=SimClock(world),
+        prosthesis=trial.prosthesis,
+        camera=trial.camera,
+        clock=trial.clock,
         keys=source,
         next_trial=next_trial,
-        user=lambda: SimulatedUserInput(world, closes_hand=closes_hand),
-        should_end=should_end,
-        close=lambda: world.sim.close(),
+        user=lambda: trial.user(closes_hand),
+        should_end=trial.should_end,
+        close=lambda: trial.sim.close(),
         simulated=True,
     )
 

@@ -24,11 +24,10 @@ from tqdm import tqdm
 from ..device import DOFS, ENCODED_DOFS
 from ..errors import HannesError
 from ..tasks import STORED_SCENARIO
-from .env import CONTROL_PERIOD_S, GraspSim
+from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
 from .objects import ObjectSpec, load_objects_file
 
-TAIL_AFTER_SUCCESS_S = 0.5
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
 
 
@@ -84,10 +83,10 @@ def run_demo(
     """One expert demonstration, recorded at the control rate."""
     seed = episode_seed(base_seed, scenario, object_name, index)
     sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=file_objects(objects_file))
-    expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
+    expert = ScriptedExpert.for_trial(sim, seed)
     images, encoders, actions, raw_frames, distances = [], [], [], [], []
     observation = sim.observe()
-    success_at = None
+    tail = SuccessTail()
     try:
         while not sim.done:
             command = expert.act(sim)
@@ -98,9 +97,7 @@ def run_demo(
             if raw:
                 raw_frames.append(observation.raw_frame)
             observation = sim.step(command)
-            if sim.status.success and success_at is None:
-                success_at = sim.time
-            if success_at is not None and sim.time - success_at >= TAIL_AFTER_SUCCESS_S:
+            if tail.over(sim):
                 break
     finally:
         sim.close()

@@ -44,6 +44,7 @@ PHYSICS_STEPS_PER_TICK = round(CONTROL_PERIOD_S / 0.001)
 EPISODE_SECONDS = 10.0
 LIFT_SUCCESS_M = 0.05  # lifted at least this much above where it started...
 HOLD_SUCCESS_S = 0.5  # ...for at least this long
+TAIL_AFTER_SUCCESS_S = 0.5  # a trial or demo runs on this long after its success
 # The wrist is judged right when, as the hand starts closing (its set-point this far from open),
 # the palm's normal is within this angle of the grasp plan's approach direction.
 CLOSING_UNITS = 5.0
@@ -84,6 +85,22 @@ class TrialStatus:
     sim_invalid: str | None = None  # why the physics is not to be trusted, if it is not
     lifted_for: float = 0.0
     events: list[str] = field(default_factory=list)
+
+
+class SuccessTail:
+    """Ends a trial `tail_s` after its success was first seen (by the check that saw it, at the
+    time it was made), so the hold after the lift is part of the trial. One a trial."""
+
+    def __init__(self, tail_s: float = TAIL_AFTER_SUCCESS_S):
+        self.tail_s = tail_s
+        self.seen_at: float | None = None
+
+    def over(self, sim: GraspSim, now: float | None = None) -> bool:
+        """Whether the tail has passed at `now` (the simulation's time by default)."""
+        now = sim.time if now is None else now
+        if self.seen_at is None and sim.status.success:
+            self.seen_at = now
+        return self.seen_at is not None and now - self.seen_at >= self.tail_s
 
 
 def _initial_wrist(plan: GraspPlan, rng: np.random.Generator) -> tuple[float, float]:

@@ -44,6 +44,13 @@ class ScriptedExpert:
         self.hand_ref = 0.0
         self.closing = False
 
+    @classmethod
+    def for_trial(cls, sim: GraspSim, seed: int, plan: GraspPlan | None = None) -> ScriptedExpert:
+        """The expert of the trial whose scene was drawn from `seed`: the person (reaction,
+        tolerance, missed key repeats) is drawn from seed + 1, the same in every command that
+        runs that trial (demos, `hannes eval`, the keyboard of a simulated session)."""
+        return cls(sim, np.random.default_rng(seed + 1), plan)
+
     def _key(self) -> bool:
         return self.rng.random() >= self.miss_rate
 

@@ -38,7 +38,7 @@ def expert_trial_frames(
 ) -> list[np.ndarray]:
     """Panels (RGB) of every control tick of an expert trial."""
     sim = GraspSim(scenario, object_name, seed, objects=objects)
-    expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
+    expert = ScriptedExpert.for_trial(sim, seed)
     observation, panels = sim.observe(), []
     while not sim.done:
         panels.append(trial_panel(sim, observation.image))
