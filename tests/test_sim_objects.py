@@ -3,8 +3,11 @@ that come to rest on a table the way the simulation needs (1 ms, elliptic cones,
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import shutil
+from dataclasses import replace
+from importlib import resources
 from pathlib import Path
 
 import mujoco
@@ -15,6 +18,7 @@ from hannes_imitation.errors import HannesError
 from hannes_imitation.sim import objects
 from hannes_imitation.sim.objects import (
     CATALOGUE,
+    CATALOGUE_FILE,
     ObjectSpec,
     Primitive,
     add_object,
@@ -149,6 +153,37 @@ def tilted(deg: float) -> np.ndarray:
 def test_catalogue_holds_exactly_the_papers_seen_and_unseen_objects():
     assert tuple(CATALOGUE) == SEEN_OBJECTS + UNSEEN_OBJECTS
     assert set(PUBLISHED_GRAMS) == set(PUBLISHED_MM) == set(CATALOGUE)
+
+
+def test_the_catalogue_is_an_objects_file_shipped_as_package_data():
+    source = resources.files("hannes_imitation.sim").joinpath("ycb_objects.json")
+    assert source.is_file() and Path(str(source)) == CATALOGUE_FILE
+    from_file = load_objects_file(CATALOGUE_FILE)
+    assert list(from_file) == list(CATALOGUE)
+    assert all(replace(CATALOGUE[n], mesh=None) == from_file[n] for n in CATALOGUE)
+    # values of the primitive models as they were computed before the catalogue became data
+    drill, banana, mug = (get_object(n) for n in ("035_power_drill", "011_banana", "025_mug"))
+    half = 0.7071067811865476
+    assert drill.primitives[1] == Primitive(
+        "capsule",
+        (0.02, 0.045),
+        (0.025, -0.005, 0.0285),
+        (half, -half, 0, 0),
+        (0.12, 0.12, 0.12, 1),
+    )
+    assert banana.primitives[0] == Primitive(
+        "capsule",
+        (0.018, 0.0220553976336564),
+        (-0.061634752, -0.004286965, 0.018),
+        (0.6768838943158553, -0.2045194211213256, 0.6768838943158553, 0.2045194211213256),
+    )
+    assert (mug.mass, mug.rgba, mug.mesh_yaw) == (0.118, (0.7, 0.1, 0.1, 1), 2.0)
+    assert mug.primitives[1].size == (0.027999999999999997, 0.027999999999999997, 0.0005)
+    assert [len(get_object(n).primitives) for n in ("024_bowl", "065-g_cups")] == [17, 21]
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+    pyproject = tomllib.loads((CATALOGUE_FILE.parents[3] / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["hannes_imitation.sim"]
+    assert any(fnmatch.fnmatch(CATALOGUE_FILE.name, p) for p in patterns)
 
 
 @pytest.mark.parametrize("name", list(CATALOGUE))
