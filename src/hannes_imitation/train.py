@@ -47,6 +47,7 @@ from .device import DOFS
 from .errors import HannesError
 from .extras import require_extra
 from .policy.config import PRESETS, PolicyConfig, preset
+from .training_state import load_state, process_seed, rng_state, save_state
 
 RUN_FILE, CONFIG_FILE, SPLIT_FILE, HISTORY_FILE = (
     "run.json",
@@ -282,36 +283,6 @@ def _loss_module(policy):
     return PolicyLoss(policy)
 
 
-def _process_seed(seed: int, rank: int, epoch: int) -> int:
-    """The RNG seed of process `rank` > 0 (the main process keeps the run's own stream)."""
-    return seed + 104_729 * rank + 1_299_709 * epoch
-
-
-def _rng_state() -> dict:
-    import torch
-
-    return {
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state() if torch.cuda.is_available() else None,
-    }
-
-
-def _restore_rng(state: dict, accelerator, seed: int, epoch: int) -> None:
-    """This process's RNG from a training state: its own when the number of processes is the
-    same; otherwise the main process's is restored and the others are re-seeded."""
-    import torch
-
-    saved = state.get("rng_by_process") or [state["rng"]]
-    rank, n = accelerator.process_index, accelerator.num_processes
-    if len(saved) != n and rank > 0:
-        torch.manual_seed(_process_seed(seed, rank, epoch))
-        return
-    mine = saved[rank if len(saved) == n else 0]
-    torch.set_rng_state(mine["torch"].cpu())
-    if accelerator.device.type == "cuda" and mine.get("cuda") is not None:
-        torch.cuda.set_rng_state(mine["cuda"].cpu())
-
-
 def _to(batch: dict, device) -> tuple:
     return tuple(batch[k].to(device, non_blocking=True) for k in ("images", "encoders", "actions"))
 
@@ -338,6 +309,152 @@ def evaluate(policy, loader, device, seed: int, autocast) -> dict[str, float]:
     return metrics
 
 
+def _warn_if_accelerate_sets_precision(config: PolicyConfig) -> None:
+    env_precision = os.environ.get("ACCELERATE_MIXED_PRECISION", "no")
+    if env_precision not in ("no", config.mixed_precision):
+        print(
+            f"warning: accelerate's mixed precision {env_precision} is not used; the run's is "
+            f"its config's ({config.mixed_precision}): --set mixed_precision=bf16",
+            file=sys.stderr,
+        )
+
+
+def _optimization(policy, config: PolicyConfig, total_steps: int):
+    """AdamW, its cosine schedule with warm-up, and the EMA of the weights (None without)."""
+    import torch
+    from diffusers.optimization import get_cosine_schedule_with_warmup
+    from diffusers.training_utils import EMAModel
+
+    c = config
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=c.lr, weight_decay=c.weight_decay)
+    lr_schedule = get_cosine_schedule_with_warmup(optimizer, c.warmup_steps, total_steps)
+    ema = EMAModel(policy.parameters(), use_ema_warmup=True, power=c.ema_power) if c.ema else None
+    return optimizer, lr_schedule, ema
+
+
+@dataclass
+class _EpochTotals:
+    """One epoch's training over all processes, and every process's RNG at its end."""
+
+    epoch: int
+    step: int  # optimizer steps so far
+    loss_sum: float
+    seen: float  # samples, padding included
+    distinct: int  # distinct windows trained on
+    elapsed_s: float
+    rngs: list[dict]
+
+
+@dataclass
+class _Fit:
+    """What the epochs of a run work on: the prepared loss module, optimizer and schedule, the
+    EMA, and `policy` (unwrapped): what EMA, validation and saving see."""
+
+    accelerator: Any
+    config: PolicyConfig
+    model: Any
+    policy: Any
+    optimizer: Any
+    lr_schedule: Any
+    ema: Any
+    log: Any  # the TensorBoard writer on the main process, else None
+
+    def autocast(self):
+        from .policy.precision import autocast
+
+        return autocast(self.config.mixed_precision, self.accelerator.device)
+
+    def train_epoch(self, loader, epoch: int, step: int, n_windows: int, bar) -> _EpochTotals:
+        """One pass over this process's shard of the epoch, then the totals of all processes."""
+        import torch
+        from accelerate.utils import gather_object
+
+        accelerator, c, dev = self.accelerator, self.config, self.accelerator.device
+        self.model.train()
+        loader.set_epoch(epoch)
+        loss_sum, seen, t0 = 0.0, 0, time.perf_counter()
+        counts = torch.zeros(n_windows, dtype=torch.int64, device=dev)
+        bar.set_description(f"epoch {epoch + 1}/{c.epochs}")
+        for batch in loader:
+            images, encoders, actions = _to(batch, dev)
+            counts.index_add_(0, batch["index"], torch.ones_like(batch["index"]))
+            with self.autocast():
+                loss = self.model(images, encoders, actions)
+            self.optimizer.zero_grad(set_to_none=True)
+            accelerator.backward(loss)
+            if c.grad_clip is not None:
+                accelerator.clip_grad_norm_(self.model.parameters(), c.grad_clip)
+            self.optimizer.step()
+            self.lr_schedule.step()
+            if self.ema is not None:
+                self.ema.step(self.policy.parameters())
+            step += 1
+            loss_sum += loss.item() * len(actions)
+            seen += len(actions)
+            mean_loss = accelerator.reduce(loss.detach(), "mean").item()  # all processes
+            if self.log is not None:
+                self.log.add_scalar("train/loss", mean_loss, step)
+                self.log.add_scalar("train/lr", self.lr_schedule.get_last_lr()[0], step)
+            bar.set_postfix(loss=f"{mean_loss:.4f}")
+            bar.update()
+        elapsed = time.perf_counter() - t0
+        several = accelerator.num_processes > 1
+        totals = torch.tensor(
+            [loss_sum, seen], dtype=torch.float64, device=dev if several else "cpu"
+        )
+        loss_sum, seen = accelerator.reduce(totals, "sum").tolist()
+        distinct = int((accelerator.reduce(counts, "sum") > 0).sum())
+        rngs = gather_object([rng_state()]) if several else [rng_state()]
+        return _EpochTotals(epoch, step, loss_sum, seen, distinct, elapsed, rngs)
+
+    def publish_epoch(self, run: _Run, result: TrainResult, e: _EpochTotals, val_loader) -> dict:
+        """On the main process: validate (with EMA, the averaged weights), record the epoch in
+        `result` and the run folder (history, TensorBoard, checkpoints, training state)."""
+        from .policy.checkpoint import save_policy
+
+        policy, ema, c = self.policy, self.ema, self.config
+        if ema is not None:
+            ema.store(policy.parameters())
+            ema.copy_to(policy.parameters())
+        seed = c.seed + VAL_SEED_OFFSET
+        metrics = evaluate(policy, val_loader, self.accelerator.device, seed, self.autocast)
+        record = {
+            "epoch": e.epoch + 1,
+            "step": e.step,
+            "train_loss": e.loss_sum / e.seen,
+            **metrics,
+            "lr": self.lr_schedule.get_last_lr()[0],
+            "samples_per_s": e.seen / e.elapsed_s,
+            "train_samples": e.distinct,
+            "train_padding": int(e.seen) - e.distinct,
+            "processes": self.accelerator.num_processes,
+        }
+        result.history.append(record)
+        result.epochs_done = e.epoch + 1
+        for key, value in record.items():
+            if key not in ("epoch", "step", "processes"):
+                self.log.add_scalar(f"epoch/{key}", value, e.step)
+        extra = {"epoch": e.epoch + 1, "metrics": record}
+        if metrics["val_action_error"] < result.best_val_action_error:
+            result.best_val_action_error = metrics["val_action_error"]
+            save_policy(policy, run.dir / BEST, run.fingerprint, extra)
+        save_policy(policy, run.dir / LAST, run.fingerprint, extra)
+        if ema is not None:
+            ema.restore(policy.parameters())
+        state = (policy, self.optimizer, self.lr_schedule, ema, result, e.rngs)
+        save_state(run.dir / LAST / STATE_FILE, *state)
+        (run.dir / HISTORY_FILE).write_text("".join(json.dumps(r) + "\n" for r in result.history))
+        return record
+
+
+def _epoch_line(record: dict) -> str:
+    return (
+        f"epoch {record['epoch']}: train {record['train_loss']:.4f}  val {record['val_loss']:.4f}"
+        f"  action error {record['val_action_error']:.2f}  "
+        f"({record['samples_per_s']:.0f} samples/s)"
+    )
+
+
 def train(
     dataset: str | Path | None,
     run_dir: str | Path,
@@ -353,22 +470,14 @@ def train(
     interruption would, leaving a resumable run. `accelerator` (default: `make_accelerator`)
     must split batches and leave precision to the config. Every process returns the result."""
     import torch
-    from accelerate.utils import broadcast_object_list, gather_object
-    from diffusers.optimization import get_cosine_schedule_with_warmup
-    from diffusers.training_utils import EMAModel
+    from accelerate.utils import broadcast_object_list
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
-    from .policy.checkpoint import save_policy
     from .policy.diffusion import DiffusionPolicy
-    from .policy.precision import autocast as precision_autocast
 
     accelerator = accelerator or make_accelerator(device)
-    main, rank, n_procs = (
-        accelerator.is_main_process,
-        accelerator.process_index,
-        accelerator.num_processes,
-    )
+    main, rank = accelerator.is_main_process, accelerator.process_index
     run = _Run(dataset, Path(run_dir), config, resume)
     if not resume:
         run.resolve_precision(accelerator.device)
@@ -377,13 +486,8 @@ def train(
     accelerator.wait_for_everyone()  # every process has checked the folder before it is written
     if main and not resume:
         run.write()
-    env_precision = os.environ.get("ACCELERATE_MIXED_PRECISION", "no")
-    if main and env_precision not in ("no", c.mixed_precision):
-        print(
-            f"warning: accelerate's mixed precision {env_precision} is not used; the run's is "
-            f"its config's ({c.mixed_precision}): --set mixed_precision=bf16",
-            file=sys.stderr,
-        )
+    if main:
+        _warn_if_accelerate_sets_precision(c)
     train_loader = run.loader("train", shuffle_seed=c.seed)
     steps_per_epoch = len(train_loader)  # global batches of batch_size, whatever the processes
     n_windows = len(train_loader.dataset)
@@ -392,28 +496,14 @@ def train(
     torch.manual_seed(c.seed)
     policy = DiffusionPolicy(c, run.normalizer).to(dev)
     policy.vision.to(memory_format=torch.channels_last)  # oneDNN/cuDNN's fast layout
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=c.lr, weight_decay=c.weight_decay)
-    total_steps = steps_per_epoch * c.epochs
-    lr_schedule = get_cosine_schedule_with_warmup(optimizer, c.warmup_steps, total_steps)
-    ema = EMAModel(policy.parameters(), use_ema_warmup=True, power=c.ema_power) if c.ema else None
-
-    def autocast():
-        return precision_autocast(c.mixed_precision, dev)
-
+    optimizer, lr_schedule, ema = _optimization(policy, c, steps_per_epoch * c.epochs)
     result = TrainResult(run.dir, 0)
     if resume:
-        # to the CPU first: under several CPU processes the device is "cpu:0", not a location
-        state = torch.load(run.dir / LAST / STATE_FILE, map_location="cpu", weights_only=True)
-        policy.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        lr_schedule.load_state_dict(state["lr_schedule"])
-        if ema is not None:
-            ema.load_state_dict(state["ema"])
-            ema.to(dev)
-        _restore_rng(state, accelerator, c.seed, state["epoch"])
+        parts = (policy, optimizer, lr_schedule, ema, accelerator, c.seed)
+        state = load_state(run.dir / LAST / STATE_FILE, *parts)
         result = TrainResult(run.dir, state["epoch"], state["history"], state["best"])
     elif rank > 0:  # same initial weights everywhere, then each process its own noise
-        torch.manual_seed(_process_seed(c.seed, rank, 0))
+        torch.manual_seed(process_seed(c.seed, rank, 0))
     model, optimizer, train_loader, lr_schedule = accelerator.prepare(
         _loss_module(policy), optimizer, train_loader, lr_schedule
     )
@@ -424,6 +514,7 @@ def train(
     log = None
     if main:
         log = SummaryWriter(str(run.dir / "tensorboard"), purge_step=step if resume else None)
+    fit = _Fit(accelerator, c, model, policy, optimizer, lr_schedule, ema, log)
     bar = tqdm(
         total=(last_epoch - result.epochs_done) * len(train_loader),
         disable=not (progress and main),
@@ -432,87 +523,16 @@ def train(
     )
     try:
         for epoch in range(result.epochs_done, last_epoch):
-            model.train()
-            train_loader.set_epoch(epoch)
-            loss_sum, seen, t0 = 0.0, 0, time.perf_counter()
-            counts = torch.zeros(n_windows, dtype=torch.int64, device=dev)
-            bar.set_description(f"epoch {epoch + 1}/{c.epochs}")
-            for batch in train_loader:
-                images, encoders, actions = _to(batch, dev)
-                counts.index_add_(0, batch["index"], torch.ones_like(batch["index"]))
-                with autocast():
-                    loss = model(images, encoders, actions)
-                optimizer.zero_grad(set_to_none=True)
-                accelerator.backward(loss)
-                if c.grad_clip is not None:
-                    accelerator.clip_grad_norm_(model.parameters(), c.grad_clip)
-                optimizer.step()
-                lr_schedule.step()
-                if ema is not None:
-                    ema.step(policy.parameters())
-                step += 1
-                loss_sum += loss.item() * len(actions)
-                seen += len(actions)
-                mean_loss = accelerator.reduce(loss.detach(), "mean").item()  # all processes
-                if log is not None:
-                    log.add_scalar("train/loss", mean_loss, step)
-                    log.add_scalar("train/lr", lr_schedule.get_last_lr()[0], step)
-                bar.set_postfix(loss=f"{mean_loss:.4f}")
-                bar.update()
-            elapsed = time.perf_counter() - t0
-            totals = torch.tensor(
-                [loss_sum, seen], dtype=torch.float64, device=dev if n_procs > 1 else "cpu"
-            )
-            loss_sum, seen = accelerator.reduce(totals, "sum").tolist()
-            counts = accelerator.reduce(counts, "sum")
-            distinct = int((counts > 0).sum())
-            rngs = gather_object([_rng_state()]) if n_procs > 1 else [_rng_state()]
-
+            totals = fit.train_epoch(train_loader, epoch, step, n_windows, bar)
+            step = totals.step
             accelerator.wait_for_everyone()
             record = None
-            if main:  # validate and publish (the averaged weights, with EMA)
-                if ema is not None:
-                    ema.store(policy.parameters())
-                    ema.copy_to(policy.parameters())
-                metrics = evaluate(policy, val_loader, dev, c.seed + VAL_SEED_OFFSET, autocast)
-                record = {
-                    "epoch": epoch + 1,
-                    "step": step,
-                    "train_loss": loss_sum / seen,
-                    **metrics,
-                    "lr": lr_schedule.get_last_lr()[0],
-                    "samples_per_s": seen / elapsed,
-                    "train_samples": distinct,
-                    "train_padding": int(seen) - distinct,
-                    "processes": n_procs,
-                }
-                result.history.append(record)
-                result.epochs_done = epoch + 1
-                for key, value in record.items():
-                    if key not in ("epoch", "step", "processes"):
-                        log.add_scalar(f"epoch/{key}", value, step)
-                extra = {"epoch": epoch + 1, "metrics": record}
-                if metrics["val_action_error"] < result.best_val_action_error:
-                    result.best_val_action_error = metrics["val_action_error"]
-                    save_policy(policy, run.dir / BEST, run.fingerprint, extra)
-                save_policy(policy, run.dir / LAST, run.fingerprint, extra)
-                if ema is not None:
-                    ema.restore(policy.parameters())
-                _save_state(
-                    run.dir / LAST / STATE_FILE, policy, optimizer, lr_schedule, ema, result, rngs
-                )
-                (run.dir / HISTORY_FILE).write_text(
-                    "".join(json.dumps(r) + "\n" for r in result.history)
-                )
+            if main:  # validate and publish
+                record = fit.publish_epoch(run, result, totals, val_loader)
                 if progress:
-                    tqdm.write(
-                        f"epoch {epoch + 1}: train {record['train_loss']:.4f}  "
-                        f"val {record['val_loss']:.4f}  action error "
-                        f"{record['val_action_error']:.2f}  "
-                        f"({record['samples_per_s']:.0f} samples/s)"
-                    )
+                    tqdm.write(_epoch_line(record))
             accelerator.wait_for_everyone()  # the epoch's checkpoints are all written
-            if n_procs > 1:
+            if accelerator.num_processes > 1:
                 record, best = broadcast_object_list([record, result.best_val_action_error])
                 if not main:
                     result.history.append(record)
@@ -522,29 +542,6 @@ def train(
         if log is not None:
             log.close()
     return result
-
-
-def _save_state(
-    path: Path, policy, optimizer, lr_schedule, ema, result: TrainResult, rngs: list[dict]
-) -> None:
-    """Plain tensors and numbers only, so it loads with torch.load(weights_only=True). `rngs`:
-    each process's RNG state, the main process's first (also as "rng", as before)."""
-    import torch
-
-    state = {
-        "model": policy.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "lr_schedule": lr_schedule.state_dict(),
-        "ema": ema.state_dict() if ema is not None else None,
-        "rng": rngs[0],
-        "rng_by_process": rngs,
-        "epoch": result.epochs_done,
-        "history": result.history,
-        "best": result.best_val_action_error,
-    }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
 
 
 def _cmd_train(args) -> int:
