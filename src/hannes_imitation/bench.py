@@ -256,13 +256,7 @@ def run_bench(
     log: Callable[[str], None] = lambda line: None,
 ) -> dict[str, Any]:
     """Measure every path; returns the report that `format_report` prints."""
-    import copy
-
-    import numpy as np
     import torch
-
-    from .device import DOFS
-    from .policy.precision import cpu_has_native_bf16, resolve_precision
 
     torch.set_num_threads(threads)
     load_before = _load()
@@ -272,98 +266,22 @@ def run_bench(
         policy, source = load_policy(checkpoint), str(checkpoint)
     else:
         policy, source = random_policy(), "random weights (seed 0), paper configuration"
-    config, to = policy.config, policy.config.obs_steps
+    config = policy.config
     paths, setup = _paths(policy, threads, log)
     paths.insert(0, _Path("eager fp32: DiffusionPolicy", EagerRunner(policy), "cpu"))
-    ranges = torch.tensor([d.high - d.low for d in DOFS])
-    normalize = policy.normalizer.action.normalize
-
-    # Deviation from the eager path on the same device, same observations, same generator
-    # seeds (a CUDA generator draws other numbers than a CPU one, hence one reference each).
     frames, encoders = observations(policy, deviation_samples, seed=1)
-    references: dict[str, list] = {}
-    for path in paths:
-        if path.device not in references:
-            eager = next(p.runner for p in paths if p.device == path.device)
-            references[path.device] = [
-                eager.predict(
-                    frames[i : i + to][None].to(path.device),
-                    encoders[i : i + 1].to(path.device),
-                    torch.Generator(path.device).manual_seed(i),
-                ).chunk.cpu()
-                for i in range(deviation_samples)
-            ]
+    references = _eager_references(policy, paths, frames, encoders)
     rows = []
     for path in paths:
-        dev, runner = path.device, path.runner
-        worst_norm = worst_pct = 0.0
-        for i, ref in enumerate(references[dev]):
-            out = runner.predict(
-                frames[i : i + to][None].to(dev),
-                encoders[i : i + 1].to(dev),
-                generator=torch.Generator(dev).manual_seed(i),
-            ).chunk.cpu()
-            worst_pct = max(worst_pct, float(((out - ref).abs() / ranges).max()) * 100)
-            worst_norm = max(worst_norm, float((normalize(out) - normalize(ref)).abs().max()))
-        sync = torch.cuda.synchronize if dev == "cuda" else None
-        fr, enc = observations(policy, runs + 8, seed=2, device=dev)
-        cached = (False,) if isinstance(runner, EagerRunner) else (False, True)
-        for newest in cached:
-            ms = latency_ms(runner, fr, enc, to, runs, newest, dev, sync)
-            row = {
-                "path": path.name,
-                "device": dev,
-                "frames_encoded": 1 if newest else to,
-                "runs": len(ms),
-                "median_ms": float(np.median(ms)),
-                "p99_ms": float(np.percentile(ms, 99)),
-                "hz": float(1000.0 / np.median(ms)),
-                "max_deviation_normalized": worst_norm,
-                "max_deviation_range_pct": worst_pct,
-            }
-            rows.append(row)
-            log(
-                f"{path.name} ({dev}, {row['frames_encoded']} frame(s) encoded): median "
-                f"{row['median_ms']:.2f} ms, max deviation {worst_norm:.1e}"
-            )
+        deviation = _deviation(policy, path, references[path.device], frames, encoders)
+        rows += _latency_rows(policy, path, runs, deviation, log)
     base = {r["device"]: r["median_ms"] for r in rows if r["path"].startswith("eager")}
     for r in rows:
         r["speedup_vs_eager"] = base[r["device"]] / r["median_ms"]
         r["speedup_vs_cpu_eager"] = base["cpu"] / r["median_ms"]
-
-    training = []
-    if train_steps > 0:
-        devices = [torch.device("cpu")]
-        if torch.cuda.is_available():
-            devices.append(torch.device("cuda"))
-        for device in devices:
-            for precision in ("no", "bf16"):
-                model = copy.deepcopy(policy).to(device)
-                name = PRECISION_NAMES[precision]
-                log(f"training: {train_steps} steps at batch {config.batch_size}, {name}...")
-                batches = synthetic_batches(policy, config.batch_size)
-                rate = training_rate(model, batches, train_steps, device, precision)
-                training.append(
-                    {
-                        "device": device.type,
-                        "batch_size": config.batch_size,
-                        "precision": name,
-                        "auto": resolve_precision("auto", device) == precision,
-                        "samples_per_s": rate,
-                    }
-                )
+    training = _training_rows(policy, train_steps, log) if train_steps > 0 else []
     return {
-        "machine": {
-            "cpu": _cpu_name(),
-            "cores": os.cpu_count(),
-            "native_bf16": cpu_has_native_bf16(),
-            "threads": threads,
-            "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
-            "torch": torch.__version__,
-            "onnxruntime": _version("onnxruntime"),
-            "load_average_before": load_before,
-            "load_average_after": _load(),
-        },
+        "machine": _machine(threads, load_before),  # the load average after everything
         "policy": {
             "source": source,
             "image_shape": list(config.image_shape),
@@ -374,6 +292,128 @@ def run_bench(
         "setup_s": setup,
         "inference": rows,
         "training": training,
+    }
+
+
+def _eager_references(policy, paths: list[_Path], frames, encoders) -> dict[str, list]:
+    """The eager path's chunks for the deviation check, on each device, from the same
+    observations and generator seeds as the other paths' (a CUDA generator draws other numbers
+    than a CPU one, hence one reference each)."""
+    import torch
+
+    to, references = policy.config.obs_steps, {}
+    for path in paths:
+        if path.device not in references:
+            eager = next(p.runner for p in paths if p.device == path.device)
+            references[path.device] = [
+                eager.predict(
+                    frames[i : i + to][None].to(path.device),
+                    encoders[i : i + 1].to(path.device),
+                    torch.Generator(path.device).manual_seed(i),
+                ).chunk.cpu()
+                for i in range(len(encoders))
+            ]
+    return references
+
+
+def _deviation(policy, path: _Path, references: list, frames, encoders) -> tuple[float, float]:
+    """A path's largest deviation from the eager chunks: normalized, and in % of a DoF's range."""
+    import torch
+
+    from .device import DOFS
+
+    to, dev, normalize = policy.config.obs_steps, path.device, policy.normalizer.action.normalize
+    ranges = torch.tensor([d.high - d.low for d in DOFS])
+    worst_norm = worst_pct = 0.0
+    for i, ref in enumerate(references):
+        out = path.runner.predict(
+            frames[i : i + to][None].to(dev),
+            encoders[i : i + 1].to(dev),
+            generator=torch.Generator(dev).manual_seed(i),
+        ).chunk.cpu()
+        worst_pct = max(worst_pct, float(((out - ref).abs() / ranges).max()) * 100)
+        worst_norm = max(worst_norm, float((normalize(out) - normalize(ref)).abs().max()))
+    return worst_norm, worst_pct
+
+
+def _latency_rows(policy, path: _Path, runs: int, deviation, log) -> list[dict]:
+    """A path's latency with every frame encoded and, with a frame cache, the newest only."""
+    import numpy as np
+    import torch
+
+    dev, runner, to = path.device, path.runner, policy.config.obs_steps
+    worst_norm, worst_pct = deviation
+    sync = torch.cuda.synchronize if dev == "cuda" else None
+    fr, enc = observations(policy, runs + 8, seed=2, device=dev)
+    cached = (False,) if isinstance(runner, EagerRunner) else (False, True)
+    rows = []
+    for newest in cached:
+        ms = latency_ms(runner, fr, enc, to, runs, newest, dev, sync)
+        row = {
+            "path": path.name,
+            "device": dev,
+            "frames_encoded": 1 if newest else to,
+            "runs": len(ms),
+            "median_ms": float(np.median(ms)),
+            "p99_ms": float(np.percentile(ms, 99)),
+            "hz": float(1000.0 / np.median(ms)),
+            "max_deviation_normalized": worst_norm,
+            "max_deviation_range_pct": worst_pct,
+        }
+        rows.append(row)
+        log(
+            f"{path.name} ({dev}, {row['frames_encoded']} frame(s) encoded): median "
+            f"{row['median_ms']:.2f} ms, max deviation {worst_norm:.1e}"
+        )
+    return rows
+
+
+def _training_rows(policy, train_steps: int, log) -> list[dict]:
+    """Training samples/s on the CPU (and the GPU), in fp32 and bf16."""
+    import copy
+
+    import torch
+
+    from .policy.precision import resolve_precision
+
+    config, training = policy.config, []
+    devices = [torch.device("cpu")]
+    if torch.cuda.is_available():
+        devices.append(torch.device("cuda"))
+    for device in devices:
+        for precision in ("no", "bf16"):
+            model = copy.deepcopy(policy).to(device)
+            name = PRECISION_NAMES[precision]
+            log(f"training: {train_steps} steps at batch {config.batch_size}, {name}...")
+            batches = synthetic_batches(policy, config.batch_size)
+            rate = training_rate(model, batches, train_steps, device, precision)
+            training.append(
+                {
+                    "device": device.type,
+                    "batch_size": config.batch_size,
+                    "precision": name,
+                    "auto": resolve_precision("auto", device) == precision,
+                    "samples_per_s": rate,
+                }
+            )
+    return training
+
+
+def _machine(threads: int, load_before) -> dict:
+    import torch
+
+    from .policy.precision import cpu_has_native_bf16
+
+    return {
+        "cpu": _cpu_name(),
+        "cores": os.cpu_count(),
+        "native_bf16": cpu_has_native_bf16(),
+        "threads": threads,
+        "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+        "torch": torch.__version__,
+        "onnxruntime": _version("onnxruntime"),
+        "load_average_before": load_before,
+        "load_average_after": _load(),
     }
 
 
