@@ -105,12 +105,10 @@ def _finger_xml(name: str, pos: str, axis: str, direction: int, lengths, quat="1
         </body>"""
 
 
-def prosthesis_xml() -> str:
-    """The forearm, wrist and hand as an MJCF document to build scenes on."""
-    fe_lo, fe_hi = WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100
-    ps_lo, ps_hi = WRIST_PS_RANGE_DEG
+def _fingers_xml() -> str:
+    """The four fingers along the palm's edge, open (curled by FINGER_OPEN_DEG)."""
     curl = math.radians(FINGER_OPEN_DEG) / 2
-    fingers = "".join(
+    return "".join(
         _finger_xml(
             f"finger{i}",
             f"{PALM_HALF[0]} 0.004 {z}",
@@ -121,10 +119,13 @@ def prosthesis_xml() -> str:
         )
         for i, z in enumerate(FINGER_Z)
     )
-    # The open thumb leans out of the palm, so that it clears the wrist and the object under the
-    # palm, and sweeps under the object as it closes.
+
+
+def _thumb_xml() -> str:
+    """The open thumb leans out of the palm, so that it clears the wrist and the object under the
+    palm, and sweeps under the object as it closes."""
     half = math.radians(THUMB_OPEN_DEG) / 2
-    thumb = _finger_xml(
+    return _finger_xml(
         "thumb",
         f"{-PALM_HALF[0]} 0.004 0",
         "0 0 -1",
@@ -132,6 +133,12 @@ def prosthesis_xml() -> str:
         THUMB_PHALANX,
         quat=f"{math.cos(half):.6f} 0 0 {-math.sin(half):.6f}",
     )
+
+
+def prosthesis_xml() -> str:
+    """The forearm, wrist and hand as an MJCF document to build scenes on."""
+    fe_lo, fe_hi = WRIST_FE_DEG_AT_0, WRIST_FE_DEG_AT_100
+    ps_lo, ps_hi = WRIST_PS_RANGE_DEG
     tendon = "".join(f'<joint joint="{j}" coef="{c}"/>' for j, c in TENDON_COEF.items())
     return f"""
 <mujoco model="hannes_prosthesis">
@@ -176,8 +183,8 @@ def prosthesis_xml() -> str:
                   size="{PALM_HALF[0] - 0.004} 0.003 {PALM_HALF[2] - 0.004}"
                   rgba="0.3 0.3 0.32 1" mass="0.01"/>
             {_camera_xml()}
-            {fingers}
-            {thumb}
+            {_fingers_xml()}
+            {_thumb_xml()}
           </body>
         </body>
       </body>
