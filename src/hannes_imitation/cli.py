@@ -111,12 +111,31 @@ def _cmd_reproduce(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .control.commands import add_inference_arg
-    from .data.merge import DEFAULT_TOLERANCE_PERIODS, DEFAULT_TOLERANCE_S
-
     parser = argparse.ArgumentParser(prog="hannes", description=__doc__.splitlines()[0])
     parser.add_argument("--version", action="version", version=f"hannes-imitation {__version__}")
     commands = parser.add_subparsers(dest="command", required=True)
+    _register_pipeline(commands)
+    _register_dataset(commands)
+
+    from . import train, validate
+    from .control import commands as control_commands
+    from .policy import authors_checkpoint
+    from .sim import commands as sim_commands
+
+    authors_checkpoint.register(commands)
+    train.register(commands)
+    validate.register(commands)
+    sim_commands.register(commands)
+    __import__(f"{__package__}.bench", fromlist=["register"]).register(commands)
+    __import__(f"{__package__}.bench", fromlist=["register"]).register_export(commands)
+    __import__(f"{__package__}.baselines.commands", fromlist=["register"]).register(commands)
+    control_commands.register(commands)
+    return parser
+
+
+def _register_pipeline(commands) -> None:
+    """`hannes demo` and `hannes reproduce`."""
+    from .control.commands import add_inference_arg
 
     demo = commands.add_parser("demo", help="run the main pipeline on embedded defaults")
     demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
@@ -149,6 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="collect and evaluate the expert and the baselines, without training the policy",
     )
     reproduce.set_defaults(func=_cmd_reproduce)
+
+
+def _register_dataset(commands) -> None:
+    """`hannes dataset ...`: inspect, validate, merge, draw, synthesize, export and import."""
+    from .data.merge import DEFAULT_TOLERANCE_PERIODS, DEFAULT_TOLERANCE_S
 
     dataset = commands.add_parser("dataset", help="inspect, validate and build dataset stores")
     sub = dataset.add_subparsers(dest="dataset_command", required=True)
@@ -196,24 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
     synth.set_defaults(func=_cmd_synth)
 
     from .data import lerobot, report
-    from .policy import authors_checkpoint
 
     lerobot.register(sub)
     report.register(sub)
-    authors_checkpoint.register(commands)
-
-    from . import train, validate
-    from .control import commands as control_commands
-    from .sim import commands as sim_commands
-
-    train.register(commands)
-    validate.register(commands)
-    sim_commands.register(commands)
-    __import__(f"{__package__}.bench", fromlist=["register"]).register(commands)
-    __import__(f"{__package__}.bench", fromlist=["register"]).register_export(commands)
-    __import__(f"{__package__}.baselines.commands", fromlist=["register"]).register(commands)
-    control_commands.register(commands)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
