@@ -17,18 +17,18 @@ pytest.importorskip("av")
 import pyarrow.parquet as pq  # noqa: E402
 
 from hannes_imitation.cli import main  # noqa: E402
-from hannes_imitation.data import lerobot  # noqa: E402
+from hannes_imitation.data import lerobot_export  # noqa: E402
 from hannes_imitation.data.lerobot import (  # noqa: E402
     ACTION_FEATURE,
     ACTION_NAMES,
     IMAGE_FEATURE,
     LABEL_COLUMN,
     STATE_FEATURE,
-    export_lerobot,
-    import_lerobot,
     label_of_task,
     task_of_label,
 )
+from hannes_imitation.data.lerobot_export import export_lerobot  # noqa: E402
+from hannes_imitation.data.lerobot_import import import_lerobot  # noqa: E402
 from hannes_imitation.data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_SHAPE  # noqa: E402
 from hannes_imitation.data.store import DatasetStore, StoreWriter  # noqa: E402
 from hannes_imitation.errors import HannesError  # noqa: E402
@@ -133,8 +133,8 @@ def test_missing_interop_packages_give_a_clear_message(store, tmp_path, monkeypa
 
 
 def test_many_files_and_labels_from_tasks(store, tmp_path, monkeypatch):
-    monkeypatch.setattr(lerobot, "VIDEO_FILE_SIZE_MB", 1e-9)  # a new file for every episode
-    monkeypatch.setattr(lerobot, "DATA_FILE_SIZE_MB", 1e-9)
+    monkeypatch.setattr(lerobot_export, "VIDEO_FILE_SIZE_MB", 1e-9)  # a new file for every episode
+    monkeypatch.setattr(lerobot_export, "DATA_FILE_SIZE_MB", 1e-9)
     out = tmp_path / "split"
     summary = export_lerobot(store, out, codec="lossless")
     assert summary.video_files == summary.data_files == len(LENGTHS)
