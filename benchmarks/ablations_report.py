@@ -30,7 +30,7 @@ def _row(result: dict) -> str:
     trials = loop["seen"]["trials"] + loop["unseen"]["trials"]
     invalid = loop["seen"]["invalid"] + loop["unseen"]["invalid"]
     wrist = loop["seen"]["wrist_right"] + loop["unseen"]["wrist_right"]
-    train = f"{result['train_s'] / 60:.0f} min" if result["train_s"] else "(reused)"
+    train = f"{result['train_min']:.0f} min" if result.get("train_min") else "(reused)"
     return (
         f"| {result['variant']['name']} | {result['variant']['what']} | {train} | "
         f"{_rate(loop['seen'])} | {_rate(loop['unseen'])} | {invalid} | "
@@ -75,12 +75,24 @@ def _plot_leads(results: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def training_minutes(run: Path) -> float | None:
+    """Training time from the run's history: each epoch's samples over its measured rate (the
+    compute, whatever interruptions and resumes happened between epochs)."""
+    path = run / "history.jsonl"
+    if not path.exists():
+        return None
+    epochs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return sum(e["train_samples"] / e["samples_per_s"] for e in epochs) / 60
+
+
 def write_report(out: Path, page: Path, variants) -> None:
-    results = [
-        json.loads((out / v.name / "result.json").read_text())
-        for v in variants
-        if (out / v.name / "result.json").exists()
-    ]
+    results = []
+    for v in variants:
+        if (out / v.name / "result.json").exists():
+            result = json.loads((out / v.name / "result.json").read_text())
+            if v.source is None:
+                result["train_min"] = training_minutes(out / v.name / "run")
+            results.append(result)
     missing = [v.name for v in variants if not (out / v.name / "result.json").exists()]
     images = page.parent / "images"
     images.mkdir(parents=True, exist_ok=True)
