@@ -26,6 +26,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .control.controller import Controller, ControllerOptions
+from .control.policies import (
+    DiffusionPolicyRunner,
+    ReplayPolicy,
+    check_inference,
+    inference_model,
+    resolve_inference,
+)
+from .control.trial_store import TrialStore
 from .errors import HannesError
 
 DEFAULT_SEED = 1000
@@ -85,8 +94,6 @@ def _checkpoint_policy(path: str):
 def _inference_model(path: str, mode: str):
     """One model per worker process and path: FastPolicy's prepacking is done once, not per
     trial (each trial's runner re-seeds and clears its frame cache)."""
-    from .control.policies import inference_model
-
     return inference_model(_checkpoint_policy(path), mode)
 
 
@@ -101,7 +108,6 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
     if job.policy == "random":
         return RandomPolicy(trial_seed)
     if job.policy == "replay":
-        from .control.policies import ReplayPolicy
         from .sim.collect import run_demo
 
         demo = run_demo(
@@ -120,7 +126,6 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
         if segmenter == GROUND_TRUTH:
             return VisualServoPolicy(GroundTruthSegmenter(sim), None, TrialScorer(sim))
         return load_visual_servo(segmenter or None, sim=sim)
-    from .control.policies import DiffusionPolicyRunner
 
     return DiffusionPolicyRunner(_inference_model(job.policy, job.inference), seed=trial_seed)
 
@@ -128,8 +133,6 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
 def resolve_checkpoint_inference(policy: str, inference: str | None) -> dict | None:
     """For a checkpoint: the inference path its trials run on (`--inference`, or chosen by the
     fast path's accuracy check on it) and the check's deviation; None for other policies."""
-    from .control.policies import check_inference, resolve_inference
-
     check_inference(inference)
     if policy in BUILT_IN_POLICIES or policy.startswith("visual-servo"):
         return None
@@ -157,8 +160,6 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     """One closed-loop trial in the simulation."""
     import torch
 
-    from .control.controller import Controller, ControllerOptions
-    from .control.trial_store import TrialStore
     from .sim.backend import SimTrial, trial_scene
     from .sim.collect import file_objects
     from .sim.env import (
@@ -454,8 +455,6 @@ def evaluate(
     if record and store.exists():
         raise HannesError(f"{store} exists: evaluate into a new --out folder")
     if record:
-        from .control.trial_store import TrialStore
-
         TrialStore(store)  # created once here; workers add their trials
     jobs = [
         TrialJob(

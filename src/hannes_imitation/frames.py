@@ -7,7 +7,6 @@ OpenCV code), BGR -> RGB, rotate 180 degrees.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from .device import CAMERA, ChannelOrder
@@ -21,6 +20,8 @@ assert CAMERA.rotation_deg == 180
 
 def to_policy_frame(raw: np.ndarray) -> np.ndarray:
     """One raw (480, 640, 3) uint8 BGR upside-down frame -> (96, 128, 3) uint8 RGB upright."""
+    import cv2  # heavy: loaded on first use, not by the modules (and commands) importing this
+
     if raw.ndim != 3 or raw.shape[2] != 3 or raw.dtype != np.uint8:
         raise HannesError(f"camera frame must be (H, W, 3) uint8, got {raw.shape} {raw.dtype}")
     size = (CAMERA.policy_width, CAMERA.policy_height)

@@ -18,7 +18,16 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from .baselines.segmentation import train_segmenter
+from .control.controller import ControllerOptions
+from .control.session import raw_recorder, run_session
+from .data.merge import merge
+from .data.store import DatasetStore
+from .evaluate import evaluate, format_rate
+from .policy.config import preset
 from .tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
+from .train import BEST, train
+from .validate import format_summary, validate
 
 
 @dataclass(frozen=True)
@@ -90,11 +99,7 @@ def machine() -> str:
 
 def run_pipeline(plan: Plan, out: str | Path) -> dict:
     """All stages of `plan` into `out`; returns the paths of what they wrote."""
-    from .evaluate import evaluate
-    from .policy.config import preset
     from .sim.collect import collect
-    from .train import BEST, train
-    from .validate import validate
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -167,8 +172,6 @@ def _mark(work: Callable[[], object], run: Path) -> None:
 
 
 def _train_segmenter(folder: Path, plan: Plan) -> None:
-    from .baselines.segmentation import train_segmenter
-
     train_segmenter(folder)
     (folder / "done.json").write_text(json.dumps({"finished": time.time()}))
 
@@ -180,8 +183,6 @@ def load_report(out: Path, name: str) -> dict | None:
 
 def summary_table(out: Path) -> str:
     """One line per evaluation: success per scenario and overall."""
-    from .evaluate import format_rate
-
     lines = ["| evaluation | " + " | ".join(SCENARIOS) + " | overall |", "|---" * 5 + "|"]
     for name in sorted(p.name for p in out.iterdir() if (p / "results.json").exists()):
         report = load_report(out, name)
@@ -195,11 +196,7 @@ def summary_table(out: Path) -> str:
 def record_and_merge(out: Path, seed: int, demos: int = 3) -> None:
     """The recording path: the scripted expert at the keyboard records raw demos (`hannes
     record`), which are merged by timestamp into a store and drawn."""
-    from .control.controller import ControllerOptions
-    from .control.session import raw_recorder, run_session
-    from .data.merge import merge
     from .data.preview import pick_episodes, plot_preview
-    from .data.store import DatasetStore
     from .sim.backend import sim_device
 
     raw = out / "recorded_raw"
@@ -219,7 +216,6 @@ def run_demo(out: str | Path, seed: int = 0, workers: int = 2, inference: str | 
     start = time.perf_counter()
     Stages(out).run("record", out / "recorded.zarr", lambda: record_and_merge(out, seed))
     run_pipeline(replace(DEMO_PLAN, seed=seed, workers=workers, inference=inference), out)
-    from .validate import format_summary
 
     validation = json.loads((out / "validate" / "errors.json").read_text())
     print("\nclosed-loop success (simulated; cpu-small preset on the small demo design)\n")

@@ -54,7 +54,7 @@ from ..device import (
 )
 from ..errors import HannesError
 from ..sim.env import CLOSING_UNITS, WRIST_TOLERANCE_DEG
-from .segmentation import BACKGROUND, KIND_CLASS, SIDE, TOP
+from .segmentation import BACKGROUND, KIND_CLASS, SIDE, TOP, load_segmenter
 
 TRACK, ROTATE, HOLD = "track", "rotate", "hold"
 #: Grasp-type names, by segmenter class.
@@ -390,8 +390,6 @@ _SEGMENTERS: dict[tuple[str, str], object] = {}
 
 def _cached_segmenter(path: str, device: str):
     """One loaded network per checkpoint and process: trials reuse it (it holds no state)."""
-    from .segmentation import load_segmenter
-
     if (path, device) not in _SEGMENTERS:
         _SEGMENTERS[path, device] = load_segmenter(path, device=device)
     return _SEGMENTERS[path, device]

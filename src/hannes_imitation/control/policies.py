@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..device import CONTROL_PERIOD_S, DOFS
+from ..device import CAMERA, CONTROL_PERIOD_S, DOFS
 from ..errors import HannesError
+from ..policy.precision import native_bf16
 from .interfaces import ActionChunk, Frame, PolicyObservation
 
 INFERENCE_MODES = ("fast", "exact", "eager")
@@ -37,7 +38,6 @@ def fast_deviation_pct(policy, samples: int = ACCURACY_SAMPLES, seed: int = 0) -
     and encoders spread over the normalizer's range are harsher than a validation set."""
     import torch
 
-    from ..device import CAMERA
     from ..policy.fast import FastPolicy
 
     to = policy.config.obs_steps
@@ -68,8 +68,6 @@ def check_inference(requested: str | None) -> str | None:
 def resolve_inference(policy, requested: str | None) -> tuple[str, float | None]:
     """The inference path to run and, when the accuracy check ran, the fast path's deviation (%
     of range). `requested` None: fast where bf16 is native and it passes the check, else exact."""
-    from ..policy.precision import native_bf16
-
     if check_inference(requested) is not None:
         return requested, None
     if not native_bf16(next(policy.parameters()).device):

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.raw import RawDemoWriter
 from ..device import DOFS, ENCODED_DOFS, TRIAL_START_KEY
 from ..errors import HannesError
 from .controller import Controller, ControllerOptions, Tick, UserInput
@@ -138,8 +139,6 @@ def run_session(
 
 def raw_recorder(out_dir: Path):
     """Hooks that write each teleoperated trial as one raw recording (frames, hand stream)."""
-    from ..data.raw import RawDemoWriter
-
     out_dir.mkdir(parents=True, exist_ok=True)
     writers: dict[int, RawDemoWriter] = {}
     last_frame: dict[int, float] = {}

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from ..data.zarr_io import COMPRESSOR, open_group
 from ..device import CAMERA, DOFS, ENCODED_DOFS
 from ..errors import HannesError
 from .controller import Tick
@@ -42,8 +43,6 @@ FAULTS = ("stale camera frame", "stale encoder reading", "inference overrun")
 
 
 def _compressor():
-    from ..data.zarr_io import COMPRESSOR
-
     return COMPRESSOR
 
 
@@ -180,8 +179,6 @@ class Trial:
 
 def read_trials(path: str | Path) -> list[Trial]:
     """Every trial's committed data; trials cut short by a crash come back partial."""
-    from ..data.zarr_io import open_group
-
     root = open_group(path)
     if root.attrs.get("kind") != KIND:
         raise HannesError(f"{path} is not a trial store")

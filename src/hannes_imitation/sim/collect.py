@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ..data.raw import RawDemoWriter
+from ..data.store import building_store
 from ..device import DOFS, ENCODED_DOFS
 from ..errors import HannesError
 from ..tasks import STORED_SCENARIO
@@ -122,8 +124,6 @@ def _run_job(job: tuple) -> Demo:
 
 def write_raw_demo(demo: Demo, path: Path) -> None:
     """The demo in the authors' raw layout (frames upside down, BGR), as a recorder writes it."""
-    from ..data.raw import RawDemoWriter
-
     times = np.arange(len(demo.actions)) * CONTROL_PERIOD_S
     with RawDemoWriter(path, demo.label()) as writer:
         writer.add_states(
@@ -166,8 +166,6 @@ def collect(
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
-    from ..data.store import building_store
-
     if episodes_per_object < 1:
         raise HannesError("--episodes-per-object must be at least 1")
     out = Path(out)

@@ -38,7 +38,7 @@ import mujoco
 import numpy as np
 
 from ..errors import HannesError
-from ..tasks import SEEN_OBJECTS, UNSEEN_OBJECTS
+from ..tasks import SEEN_OBJECTS, UNSEEN_OBJECTS, parse_objects
 from .appearance import add_material, print_grain
 from .hand import CONTACT_CONDIM, CONTACT_FRICTION, CONTACT_SOLREF
 from .object_looks import add_visual_scan
@@ -425,8 +425,6 @@ def save_objects_file(path, objects) -> None:
 def select_objects(text: str, objects_file: str | None) -> tuple[dict, tuple[str, ...]]:
     """User objects from an --objects-file, and an object selection (`seen`, ids, ...), which
     may name them: what `hannes sim collect`, `sim render` and `eval` choose from."""
-    from ..tasks import parse_objects
-
     extra = load_objects_file(objects_file) if objects_file else {}
     wanted = [name.strip() for name in text.split(",") if name.strip()]
     if extra and all(name in extra for name in wanted):
