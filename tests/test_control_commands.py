@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from hannes_imitation.cli import main
+from hannes_imitation.cli import build_parser, main
 from hannes_imitation.control.trial_store import read_trials
 from hannes_imitation.data.raw import read_raw_demo
 from hannes_imitation.evaluate import TrialJob, run_trial, wilson_interval
@@ -40,7 +40,7 @@ def test_record_with_scripted_keys_writes_raw_demos_that_merge(tmp_path):
     code = main(
         [
             "record",
-            "--device",
+            "--hand",
             "sim",
             "--objects",
             "013_apple",
@@ -148,7 +148,7 @@ def test_eval_and_deploy_run_a_checkpoint_end_to_end(checkpoint, tmp_path):
             "deploy",
             "--checkpoint",
             str(checkpoint),
-            "--device",
+            "--hand",
             "sim",
             "--trials",
             "2",
@@ -176,6 +176,17 @@ def test_eval_and_deploy_run_a_checkpoint_end_to_end(checkpoint, tmp_path):
 def test_bad_input_is_exit_2_with_a_message(argv, message, tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path / "out")]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["record"], ["deploy", "--checkpoint", "ckpt"]])
+def test_device_is_a_deprecated_alias_of_hand(command, capsys):
+    parser = build_parser()
+    args = parser.parse_args([*command, "--out", "out", "--device", "hannes"])
+    assert args.hand == "hannes"
+    assert capsys.readouterr().err == "warning: --device is deprecated, use --hand\n"
+    assert parser.parse_args([*command, "--out", "out", "--hand", "hannes"]).hand == "hannes"
+    assert parser.parse_args([*command, "--out", "out"]).hand == "sim"
+    assert capsys.readouterr().err == ""
 
 
 def test_wilson_interval_matches_the_formula():

@@ -19,18 +19,17 @@ This is a benchmark, not a test: it asserts nothing (the tests check correctness
 
 from __future__ import annotations
 
-import json
 import os
 import platform
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from .errors import HannesError
-from .extras import require_extra
+from .device import CAMERA, DOFS
+from .policy.config import PolicyConfig
+from .policy.precision import autocast, cpu_has_native_bf16, resolve_precision
 
 DEFAULT_RUNS = 200
 PRECISION_NAMES = {"no": "fp32", "bf16": "bf16"}
@@ -95,8 +94,6 @@ def training_rate(
     (encoder channels-last, `precision` "no" or "bf16" autocast), after one warm-up step."""
     import torch
 
-    from .policy.precision import autocast
-
     config = policy.config
     policy.vision.to(memory_format=torch.channels_last)
     optimizer = torch.optim.AdamW(
@@ -128,8 +125,6 @@ def random_policy(config=None, seed: int = 0):
     ranges as action normalizer and encoders spanning 3000..27000 ticks."""
     import torch
 
-    from .device import DOFS
-    from .policy.config import PolicyConfig
     from .policy.diffusion import DiffusionPolicy
     from .policy.normalizer import PolicyNormalizer, RangeNormalizer
 
@@ -145,8 +140,6 @@ def observations(policy, count: int, seed: int, device="cpu"):
     """`count` + 1 distinct frames and count encoder readings: observation i is frames
     (i, i + 1), so consecutive observations share a frame, as in a control loop."""
     import torch
-
-    from .device import CAMERA
 
     g = torch.Generator().manual_seed(seed)
     frames = torch.randint(
@@ -320,8 +313,6 @@ def _deviation(policy, path: _Path, references: list, frames, encoders) -> tuple
     """A path's largest deviation from the eager chunks: normalized, and in % of a DoF's range."""
     import torch
 
-    from .device import DOFS
-
     to, dev, normalize = policy.config.obs_steps, path.device, policy.normalizer.action.normalize
     ranges = torch.tensor([d.high - d.low for d in DOFS])
     worst_norm = worst_pct = 0.0
@@ -374,8 +365,6 @@ def _training_rows(policy, train_steps: int, log) -> list[dict]:
 
     import torch
 
-    from .policy.precision import resolve_precision
-
     config, training = policy.config, []
     devices = [torch.device("cpu")]
     if torch.cuda.is_available():
@@ -402,8 +391,6 @@ def _training_rows(policy, train_steps: int, log) -> list[dict]:
 def _machine(threads: int, load_before) -> dict:
     import torch
 
-    from .policy.precision import cpu_has_native_bf16
-
     return {
         "cpu": _cpu_name(),
         "cores": os.cpu_count(),
@@ -411,7 +398,7 @@ def _machine(threads: int, load_before) -> dict:
         "threads": threads,
         "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
         "torch": torch.__version__,
-        "onnxruntime": _version("onnxruntime"),
+        "onnxruntime": installed_version("onnxruntime"),
         "load_average_before": load_before,
         "load_average_after": _load(),
     }
@@ -420,8 +407,6 @@ def _machine(threads: int, load_before) -> dict:
 def synthetic_batches(policy, batch_size: int) -> Iterator[dict]:
     """One random training batch of the camera's image size, repeated (compute speed only)."""
     import torch
-
-    from .device import CAMERA
 
     c = policy.config
     g = torch.Generator().manual_seed(3)
@@ -436,7 +421,7 @@ def synthetic_batches(policy, batch_size: int) -> Iterator[dict]:
         yield batch
 
 
-def _version(module: str) -> str | None:
+def installed_version(module: str) -> str | None:
     from importlib.metadata import PackageNotFoundError, version
 
     try:
@@ -486,67 +471,3 @@ def format_report(report: dict[str, Any]) -> str:
 
 def _fmt_load(load) -> str:
     return "/".join(f"{x:.2f}" for x in load) if load else "?"
-
-
-def _cmd_bench(args) -> int:
-    require_extra("policy", "bench")
-    if args.threads < 1 or args.runs < 1 or args.train_steps < 0:
-        raise HannesError("--threads and --runs must be >= 1, --train-steps >= 0")
-    # with --json, stdout holds the JSON only and progress goes to stderr
-    log = (lambda line: print(line, file=sys.stderr, flush=True)) if args.json else print
-    report = run_bench(args.checkpoint, args.threads, args.runs, args.train_steps, log=log)
-    if args.json:
-        print(json.dumps(report, indent=2))
-    else:
-        print()
-        print(format_report(report))
-    return 0
-
-
-def register(commands) -> None:
-    """Add `hannes bench` to the CLI's subcommands."""
-    p = commands.add_parser("bench", help="inference latency of every path, training speed")
-    p.add_argument("--checkpoint", help="policy checkpoint (default: random paper-size weights)")
-    p.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
-    p.add_argument(
-        "--runs",
-        type=int,
-        default=DEFAULT_RUNS,
-        help=f"timed calls per path (default {DEFAULT_RUNS})",
-    )
-    p.add_argument("--train-steps", type=int, default=2, help="timed training steps (0: skip)")
-    p.add_argument("--json", action="store_true", help="machine-readable output")
-    p.set_defaults(func=_cmd_bench)
-
-
-def _cmd_export(args) -> int:
-    require_extra("policy", "export")
-    if args.format not in EXPORT_FORMATS:
-        raise HannesError(
-            f"unknown export format {args.format!r}; formats: {', '.join(EXPORT_FORMATS)}"
-        )
-    from .policy import onnx_export
-
-    onnx_export.require_onnx("hannes export")
-    t0 = time.perf_counter()
-    out = onnx_export.export_checkpoint(args.checkpoint, args.out, args.format)
-    files = ", ".join((onnx_export.ENCODER_FILE, onnx_export.DENOISER_FILE, onnx_export.META_FILE))
-    print(f"exported {args.checkpoint} to {out} ({files}) in {time.perf_counter() - t0:.1f} s")
-    if not _version("onnxruntime"):
-        print("onnxruntime is not installed: the export was not checked against PyTorch")
-        return 0
-    deviation = onnx_export.check_export(args.checkpoint, out)
-    print(
-        f"check: ONNX Runtime vs PyTorch on a random observation, same noise: max |difference| "
-        f"{deviation:.1e} (normalized action units)"
-    )
-    return 0
-
-
-def register_export(commands) -> None:
-    """Add `hannes export` to the CLI's subcommands."""
-    p = commands.add_parser("export", help="export a policy checkpoint (ONNX) for deployment")
-    p.add_argument("--checkpoint", required=True, help="checkpoint folder (run/checkpoints/best)")
-    p.add_argument("--format", default="onnx", help="onnx (the default and only format)")
-    p.add_argument("--out", required=True, help="folder to write the graphs and their JSON into")
-    p.set_defaults(func=_cmd_export)

@@ -43,10 +43,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .data.store import DatasetStore
 from .device import DOFS
 from .errors import HannesError
-from .extras import require_extra
-from .policy.config import PRESETS, PolicyConfig, preset
+from .policy.config import PolicyConfig
+from .policy.precision import autocast, resolve_precision
 from .training_state import load_state, process_seed, rng_state, save_state
 
 RUN_FILE, CONFIG_FILE, SPLIT_FILE, HISTORY_FILE = (
@@ -123,7 +124,6 @@ class _Run:
     """The run folder and what is fixed for the run: config, split, normalizer, data."""
 
     def __init__(self, dataset, run_dir: Path, config: PolicyConfig | None, resume: bool):
-        from .data.store import DatasetStore
         from .data.windows import (
             EpisodeSplit,
             dataset_fingerprint,
@@ -175,8 +175,6 @@ class _Run:
     def resolve_precision(self, device) -> None:
         """A new run's "auto" precision decided for `device`, before the config is written."""
         from dataclasses import replace
-
-        from .policy.precision import resolve_precision
 
         resolved = resolve_precision(self.config.mixed_precision, device)
         self.config = replace(self.config, mixed_precision=resolved)
@@ -360,8 +358,6 @@ class _Fit:
     log: Any  # the TensorBoard writer on the main process, else None
 
     def autocast(self):
-        from .policy.precision import autocast
-
         return autocast(self.config.mixed_precision, self.accelerator.device)
 
     def train_epoch(self, loader, epoch: int, step: int, n_windows: int, bar) -> _EpochTotals:
@@ -542,49 +538,3 @@ def train(
         if log is not None:
             log.close()
     return result
-
-
-def _cmd_train(args) -> int:
-    require_extra("policy", "train")
-    if args.resume:
-        if args.set or args.preset:
-            raise HannesError("--resume continues a run with its own config: drop --preset/--set")
-        if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
-            raise HannesError("--out and --resume name different run folders")
-        result = train(
-            args.dataset, args.resume, resume=True, device=args.device, progress=not args.quiet
-        )
-    else:
-        if not args.out:
-            raise HannesError("--out RUN_DIR is required (or --resume RUN_DIR)")
-        config = preset(args.preset or "paper").with_overrides(args.set or [])
-        result = train(args.dataset, args.out, config, device=args.device, progress=not args.quiet)
-    from accelerate import PartialState
-
-    state = PartialState()  # the one train() started
-    if state.is_main_process:
-        print(
-            f"trained {result.epochs_done} epochs; best val action error "
-            f"{result.best_val_action_error:.3f}; checkpoints in {result.run_dir / 'checkpoints'}"
-        )
-    if state.use_distributed:
-        state.destroy_process_group()
-    return 0
-
-
-def register(commands) -> None:
-    """Add `hannes train` to the CLI's subcommands."""
-    p = commands.add_parser("train", help="train the Diffusion Policy on a dataset store")
-    p.add_argument("--dataset", help="dataset store (default on --resume: the run's own)")
-    p.add_argument("--out", help="run folder to create")
-    p.add_argument("--preset", choices=sorted(PRESETS), help="configuration (default: paper)")
-    p.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="override one config value (JSON), e.g. --set epochs=10 --set ema=true",
-    )
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
-    p.add_argument("--device", default="auto", help="cpu, cuda, cuda:1 (default: auto)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
-    p.set_defaults(func=_cmd_train)

@@ -16,10 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY
+from .data.store import DatasetStore
 from .device import DOFS
 from .errors import HannesError
-from .extras import require_extra
 from .tasks import SCENARIO_TITLE, SCENARIOS
+from .train import SPLIT_FILE, resolve_device
 
 DOF_COLOURS = {"hand": "red", "wrist_FE": "green", "wrist_PS": "navy"}
 STATS = ("mean", "median", "p90", "max")
@@ -45,7 +47,6 @@ def select_episodes(spec: str, checkpoint, store, identities) -> tuple[list[int]
     """(episodes to validate, training episodes of the run or [] when unknown)."""
     from .data.windows import EpisodeSplit
     from .policy.checkpoint import checkpoint_folder
-    from .train import SPLIT_FILE
 
     split_path = checkpoint_folder(checkpoint).parent.parent / SPLIT_FILE
     split = EpisodeSplit.load(split_path, identities) if split_path.is_file() else None
@@ -74,8 +75,6 @@ def select_episodes(spec: str, checkpoint, store, identities) -> tuple[list[int]
 def predict_episode(policy, store, episode: int, generator, device, batch_size: int):
     """Executed actions for every step with To observations; recorded actions to match."""
     import torch
-
-    from .data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY
 
     c = policy.config
     data = store.episode(episode, (IMAGE_KEY, *ENCODER_KEYS, *ACTION_KEYS))
@@ -234,11 +233,8 @@ def validate(
     """Score a checkpoint on a store's episodes; writes figures, CSV and JSON into `out_dir`."""
     import torch
 
-    from .data.schema import ACTION_KEYS
-    from .data.store import DatasetStore
     from .data.windows import dataset_fingerprint, episode_identities
     from .policy.checkpoint import load_policy, read_metadata
-    from .train import resolve_device
 
     dev = resolve_device(device)
     meta = read_metadata(checkpoint)
@@ -311,31 +307,3 @@ def format_summary(report: dict) -> str:
                 f"{r['p90']:>7.3f} {r['max']:>7.3f} {r['baseline_mean']:>9.3f}"
             )
     return "\n".join(lines)
-
-
-def _cmd_validate(args) -> int:
-    require_extra("policy", "validate")
-    report = validate(
-        args.checkpoint, args.dataset, args.out, args.episodes, args.seed, args.device
-    )
-    print(
-        f"normalized |action error| on {len(report['episodes'])} episodes "
-        f"(executed steps h = 0..3; baseline = constant action):"
-    )
-    print(format_summary(report))
-    if not report["dataset_matches_checkpoint"]:
-        print("note: the dataset is not the one the checkpoint was trained on")
-    print(f"figures, errors.csv and errors.json in {args.out}")
-    return 0
-
-
-def register(commands) -> None:
-    """Add `hannes validate` to the CLI's subcommands."""
-    p = commands.add_parser("validate", help="offline validation of a policy checkpoint")
-    p.add_argument("--checkpoint", required=True, help="checkpoint folder (run/checkpoints/best)")
-    p.add_argument("--dataset", required=True, help="dataset store")
-    p.add_argument("--out", required=True, help="folder for figures and tables")
-    p.add_argument("--episodes", default="val", help="val (default), all, or indices 0,4,7")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
-    p.add_argument("--device", default="auto", help="cpu, cuda (default: auto)")
-    p.set_defaults(func=_cmd_validate)

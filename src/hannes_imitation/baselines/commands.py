@@ -6,11 +6,10 @@ from __future__ import annotations
 import argparse
 
 from ..extras import require_extra
+from .segmentation import PREVIEW_FILE, train_segmenter
 
 
 def _cmd_train_segmenter(args) -> int:
-    from .segmentation import PREVIEW_FILE, train_segmenter
-
     require_extra("policy", "baseline train-segmenter")
     result = train_segmenter(
         args.out,

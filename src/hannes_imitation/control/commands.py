@@ -1,11 +1,27 @@
-"""The `hannes record`, `hannes deploy` and `hannes eval` commands."""
+"""The `hannes record` and `hannes deploy` commands, and the options they share with `hannes
+eval`, `demo` and `reproduce` (`--latency`, `--inference`)."""
 
 from __future__ import annotations
 
+import argparse
 import json
+import sys
+import time
 from pathlib import Path
 
+import numpy as np
+
+from ..device import CAMERA
 from ..errors import HannesError
+from ..tasks import STORED_SCENARIO, parse_objects, parse_scenarios
+from .controller import ControllerOptions
+from .hardware import hannes_device
+from .interfaces import PolicyObservation
+from .policies import INFERENCE_MODES, DiffusionPolicyRunner
+from .session import raw_recorder, run_session
+from .trial_store import TrialStore
+
+HANDS = ("sim", "hannes")
 
 
 def parse_latency(text: str | None) -> float | str | None:
@@ -23,11 +39,9 @@ def parse_latency(text: str | None) -> float | str | None:
 
 
 def _device(args, *, raw_frames: bool, keys_default: str, closes_hand=False, end_after=None):
-    from ..tasks import STORED_SCENARIO, parse_objects, parse_scenarios
-
     (scenario,) = parse_scenarios(args.scenario)
-    if args.device == "sim":
-        from ..sim.backend import sim_device
+    if args.hand == "sim":
+        from ..sim.backend import sim_device  # mujoco
 
         return sim_device(
             scenario,
@@ -38,25 +52,18 @@ def _device(args, *, raw_frames: bool, keys_default: str, closes_hand=False, end
             closes_hand=closes_hand,
             end_after_success_s=end_after,
         )
-    from ..device import CAMERA
-    from .hardware import hannes_device
-
     label = {"scenario": STORED_SCENARIO[scenario], "object": args.objects}
     camera = CAMERA.opencv_device_index if args.camera is None else args.camera
     return hannes_device(camera, label, module=args.hannes_module, raw_frames=raw_frames)
 
 
 def _options(args, threaded: bool):
-    from .controller import ControllerOptions
-
     return ControllerOptions(
         episode_s=args.episode_seconds, threaded=threaded, latency=parse_latency(args.latency)
     )
 
 
 def _cmd_record(args) -> int:
-    from .session import raw_recorder, run_session
-
     device = _device(args, raw_frames=True, keys_default="expert")
     start, end = raw_recorder(Path(args.out))
     report = run_session(device, None, args.episodes, _options(args, False), start, end)
@@ -65,10 +72,6 @@ def _cmd_record(args) -> int:
 
 
 def _cmd_deploy(args) -> int:
-    from .policies import DiffusionPolicyRunner
-    from .session import run_session
-    from .trial_store import TrialStore
-
     runner = DiffusionPolicyRunner.from_checkpoint(
         args.checkpoint, seed=args.seed, inference=args.inference
     )
@@ -87,7 +90,7 @@ def _cmd_deploy(args) -> int:
         writers.pop(index).close(result.summary(), result.intervention_log)
         print(f"trial {index}: {json.dumps(result.summary())}")
 
-    threaded = args.device == "hannes"
+    threaded = args.hand == "hannes"
     run_session(device, runner, args.trials, _options(args, threaded), start, end)
     print(f"trials recorded in {store.path}")
     return 0
@@ -95,13 +98,6 @@ def _cmd_deploy(args) -> int:
 
 def warm_up(runner, device, calls: int = 10) -> dict:
     """The authors' start-up: timed predictions on zero inputs, then timed camera reads."""
-    import time
-
-    import numpy as np
-
-    from ..device import CAMERA
-    from .interfaces import PolicyObservation
-
     to = runner.obs_steps
     zeros = PolicyObservation(
         np.zeros((to, *CAMERA.policy_shape), np.uint8), np.zeros((to, 2)), np.arange(to) * 0.05
@@ -117,32 +113,29 @@ def warm_up(runner, device, calls: int = 10) -> dict:
     return {"policy_ms": policy_ms, "camera_ms": (time.perf_counter() - begin) / calls * 1000}
 
 
-def _cmd_eval(args) -> int:
-    from ..evaluate import evaluate
-    from ..sim.objects import select_objects
-    from ..tasks import parse_scenarios
+class _DeprecatedAlias(argparse.Action):
+    """An old spelling of an option: still works, with a one-line warning on stderr."""
 
-    _, objects = select_objects(args.objects, args.objects_file)
-    report = evaluate(
-        args.policy,
-        parse_scenarios(args.scenarios),
-        objects,
-        args.trials,
-        args.out,
-        workers=args.workers,
-        seed=args.seed,
-        latency=parse_latency(args.latency),
-        videos=args.videos,
-        record=not args.no_record,
-        objects_file=args.objects_file,
-        inference=args.inference,
+    def __call__(self, parser, namespace, values, option_string=None):
+        new = "--" + self.dest.replace("_", "-")
+        print(f"warning: {option_string} is deprecated, use {new}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def _add_hand_args(parser, default_objects: str) -> None:
+    parser.add_argument(
+        "--hand",
+        choices=HANDS,
+        default="sim",
+        help="the prosthesis: sim (the simulated hand, default) or hannes (the real one)",
     )
-    print(Path(args.out, "results.md").read_text())
-    return 0 if report["table"]["overall"]["trials"] else 2
-
-
-def _add_device_args(parser, default_objects: str) -> None:
-    parser.add_argument("--device", choices=("sim", "hannes"), default="sim")
+    parser.add_argument(
+        "--device",
+        dest="hand",
+        choices=HANDS,
+        action=_DeprecatedAlias,
+        help="deprecated alias of --hand (removed in the next release)",
+    )
     parser.add_argument("--scenario", default="table", help="table, shelf or handover")
     parser.add_argument(
         "--objects",
@@ -163,8 +156,6 @@ def _add_device_args(parser, default_objects: str) -> None:
 
 def add_inference_arg(parser) -> None:
     """`--inference`, shared by eval, deploy and demo."""
-    from .policies import INFERENCE_MODES
-
     parser.add_argument(
         "--inference",
         choices=INFERENCE_MODES,
@@ -174,45 +165,19 @@ def add_inference_arg(parser) -> None:
     )
 
 
-def register(commands) -> None:
-    from ..evaluate import DEFAULT_SEED
-
+def register(commands: argparse._SubParsersAction) -> None:
+    """Add `hannes record` and `hannes deploy` to the CLI's subcommands."""
     record = commands.add_parser("record", help="record teleoperated demonstrations (raw)")
-    _add_device_args(record, "013_apple")
+    _add_hand_args(record, "013_apple")
     record.add_argument("--out", required=True, help="folder of raw recordings")
     record.add_argument("--episodes", type=int, default=10)
     record.set_defaults(func=_cmd_record)
 
     deploy = commands.add_parser("deploy", help="run a policy on the hand, trials on Enter")
     deploy.add_argument("--checkpoint", required=True)
-    _add_device_args(deploy, "013_apple")
+    _add_hand_args(deploy, "013_apple")
     deploy.add_argument("--trials", type=int, default=10)
     deploy.add_argument("--out", required=True, help="folder for the trial store")
     deploy.add_argument("--raw-frames", action="store_true", help="also store 640x480 frames")
     add_inference_arg(deploy)
     deploy.set_defaults(func=_cmd_deploy)
-
-    ev = commands.add_parser("eval", help="closed-loop success in the simulation (Tables II-IV)")
-    ev.add_argument(
-        "--policy",
-        required=True,
-        help="a checkpoint, expert, replay, naive (no wrist motion), wrong-wrist (the opposite "
-        "preset), random (uniform commands), or visual-servo[:SEGMENTER]",
-    )
-    ev.add_argument("--scenarios", default="table,shelf,handover")
-    ev.add_argument(
-        "--objects", default="seen", help="seen, unseen, all or ids (of --objects-file too)"
-    )
-    ev.add_argument(
-        "--objects-file",
-        help="JSON list of user objects (the format of `hannes sim collect --objects-file`)",
-    )
-    ev.add_argument("--trials", type=int, default=10, help="per object and scenario")
-    ev.add_argument("--workers", type=int, default=1)
-    ev.add_argument("--seed", type=int, default=DEFAULT_SEED)
-    ev.add_argument("--latency", default=None, help="none, measured, or seconds of inference")
-    ev.add_argument("--videos", type=int, default=2, help="trials to film (palm + external)")
-    ev.add_argument("--no-record", action="store_true", help="skip the trial store")
-    add_inference_arg(ev)
-    ev.add_argument("--out", required=True)
-    ev.set_defaults(func=_cmd_eval)

@@ -20,6 +20,8 @@ from ..errors import HannesError
 from ..frames import to_policy_frame
 from .interfaces import Frame, LinkLost, Prosthesis, ProsthesisState
 from .safety import round_half_up
+from .session import Device
+from .teleop import PynputKeys
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +40,7 @@ class HannesProsthesis(Prosthesis):
             self._api = importlib.import_module(module)
         except ImportError as exc:
             raise HannesError(
-                f"--device hannes needs the authors' device library '{module}' ({exc}); "
+                f"--hand hannes needs the authors' device library '{module}' ({exc}); "
                 "install it on the machine wired to the hand"
             ) from exc
         self.device_name = device_name
@@ -199,9 +201,6 @@ def hannes_device(
     camera_index: int, label: dict, *, module: str = HANNES_MODULE, raw_frames: bool = False
 ):
     """A session `Device` on the real hand: wall clock, pyHannesAPI, OpenCV, the keyboard."""
-    from .session import Device
-    from .teleop import PynputKeys
-
     clock = WallClock()
     prosthesis = HannesProsthesis(module, clock=clock)
     camera = LatestFrameCamera(OpenCVCamera(camera_index, clock, raw=raw_frames))

@@ -17,7 +17,8 @@ Videos are H.264 (yuv420p) by default, AV1 (LeRobot's own default) as an option,
 pyarrow and PyAV come with the `interop` extra.
 
 This module holds what the export (`lerobot_export`) and the import (`lerobot_import`) share:
-the features' names, the paths, the codecs, tasks and labels; and the two commands.
+the features' names, the paths, the codecs, tasks and labels (the two commands are in
+`data.commands`).
 """
 
 from __future__ import annotations
@@ -91,63 +92,3 @@ def label_of_task(task: str) -> dict | None:
                 label["object"] = match["object"]
             return label
     return None
-
-
-# ------------------------------------------------------------------------------------------ CLI
-
-
-def register(sub) -> None:
-    """Add `hannes dataset export-lerobot` and `import-lerobot` to the dataset subcommands."""
-    p = sub.add_parser("export-lerobot", help="write a store as a LeRobot v3.0 dataset")
-    p.add_argument("store")
-    p.add_argument("out_dir", help="dataset folder to create")
-    p.add_argument(
-        "--codec",
-        choices=sorted(CODECS),
-        default=DEFAULT_CODEC,
-        help="palm video codec: h264 (default) or av1, both lossy; lossless gives back every "
-        "pixel (RGB H.264 at qp 0)",
-    )
-    p.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_export)
-
-    p = sub.add_parser("import-lerobot", help="build a store from a LeRobot v3.0 dataset")
-    p.add_argument("dir", help="LeRobot dataset folder (meta/info.json, data/, videos/)")
-    p.add_argument("--out", required=True, help="dataset store to create")
-    p.add_argument(
-        "--scenario",
-        choices=sorted(STORED_SCENARIO),
-        help="scenario of episodes whose task names none",
-    )
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_import)
-
-
-def _cmd_export(args) -> int:
-    from .lerobot_export import export_lerobot
-
-    summary = export_lerobot(
-        args.store,
-        args.out_dir,
-        codec=args.codec,
-        overwrite=args.overwrite,
-        progress=not args.quiet,
-    )
-    print(summary.line())
-    return 0
-
-
-def _cmd_import(args) -> int:
-    from .lerobot_import import import_lerobot
-
-    summary = import_lerobot(
-        args.dir,
-        args.out,
-        scenario=args.scenario,
-        overwrite=args.overwrite,
-        progress=not args.quiet,
-    )
-    print(summary.line())
-    return 0

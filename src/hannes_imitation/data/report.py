@@ -24,7 +24,6 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -223,6 +222,8 @@ def _svg_traces(
 
 def _strip(images: np.ndarray, count: int) -> tuple[str, list[int]]:
     """Evenly spaced frames side by side, as a JPEG data URI, and their steps."""
+    import cv2  # heavy: not loaded by `hannes --help` (the command's defaults come from here)
+
     steps = sorted(set(np.linspace(0, len(images) - 1, count).round().astype(int).tolist()))
     strip = np.concatenate([images[s] for s in steps], axis=1)
     ok, data = cv2.imencode(
@@ -456,39 +457,3 @@ highest reading; frames run from the first to the last step.</p>{more}
 </section>
 </body></html>
 """
-
-
-# ------------------------------------------------------------------------------------------ CLI
-
-
-def register(sub) -> None:
-    """Add `hannes dataset report` to the dataset subcommands."""
-    p = sub.add_parser("report", help="an offline HTML page: counts, lengths, traces, flags")
-    p.add_argument("store")
-    p.add_argument("--out", required=True, help="folder for index.html and report.json")
-    p.add_argument(
-        "--episodes",
-        type=int,
-        metavar="N",
-        help="draw cards for the first N episodes only (flags always cover all)",
-    )
-    p.add_argument(
-        "--frames",
-        type=int,
-        default=FRAMES_PER_STRIP,
-        help=f"palm frames per episode strip (default {FRAMES_PER_STRIP})",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_report)
-
-
-def _cmd_report(args) -> int:
-    report = build_report(
-        args.store,
-        args.out,
-        max_episodes=args.episodes,
-        frames=args.frames,
-        progress=not args.quiet,
-    )
-    print(report.line())
-    return 0

@@ -32,7 +32,7 @@ from typing import Any
 from ..data.schema import ENCODER_KEYS
 from ..device import DOFS
 from ..errors import HannesError
-from ..extras import require_extra
+from .config import IMAGE_NORMS, PolicyConfig
 from .restricted_pickle import PickledObject, restricted_pickle_module
 
 IMAGE_KEY = "image_in_hand"  # the authors' rgb observation key
@@ -433,7 +433,6 @@ def import_authors_checkpoint(
     says, the authors' when it says nothing); `overrides` are `key=value` config settings for
     what a checkpoint without a pickled policy cannot tell (horizons, groups)."""
     from .checkpoint import save_policy
-    from .config import IMAGE_NORMS, PolicyConfig
     from .diffusion import DiffusionPolicy
 
     if image_norm is not None and image_norm not in IMAGE_NORMS:
@@ -499,39 +498,3 @@ def _check_keys(policy, mapped: dict) -> None:
             problems.append(f"{title}: {shown}")
     if problems:
         raise HannesError("the checkpoint's weights do not fit the model: " + "; ".join(problems))
-
-
-def register(commands) -> None:
-    """Add `hannes import-checkpoint` to the CLI's subcommands."""
-    p = commands.add_parser(
-        "import-checkpoint",
-        help="convert a checkpoint of the authors' training script into this project's format",
-    )
-    p.add_argument("checkpoint", help="the authors' .pth (torch.save of their policy dict)")
-    p.add_argument("--out", required=True, help="checkpoint folder to write")
-    p.add_argument(
-        "--image-norm",
-        choices=("authors", "imagenet"),
-        help="image normalization (default: what the checkpoint's normalizer says)",
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="override one config value, e.g. --set horizon=16 (for state-dict-only files)",
-    )
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
-    p.set_defaults(func=_cmd_import_checkpoint)
-
-
-def _cmd_import_checkpoint(args) -> int:
-    require_extra("policy", "import-checkpoint")
-    report = import_authors_checkpoint(
-        args.checkpoint,
-        args.out,
-        image_norm=args.image_norm,
-        overrides=args.set,
-        overwrite=args.overwrite,
-    )
-    print(report.line())
-    return 0

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
+from ..errors import HannesError
+from ..tasks import parse_scenarios
+
 
 def _cmd_collect(args) -> int:
-    from ..tasks import parse_scenarios
-    from .collect import collect
+    from .collect import collect  # mujoco
     from .objects import select_objects
 
     _, objects = select_objects(args.objects, args.objects_file)
@@ -35,9 +37,7 @@ def _cmd_collect(args) -> int:
 
 
 def _cmd_render(args) -> int:
-    from ..errors import HannesError
-    from ..tasks import parse_scenarios
-    from .objects import select_objects
+    from .objects import select_objects  # mujoco
     from .render import render_trial
 
     (scenario,) = parse_scenarios(args.scenario)
