@@ -49,6 +49,7 @@ EVAL_UNSEEN = ("006_mustard_bottle", "011_banana", "025_mug")
 EVAL_SEED = 2025  # closed-loop trial seeds, the same for every variant
 SAMPLING_SEEDS = 4  # offline: samples per step, for the spread
 DISTANCE_BINS_CM = (0, 1, 3, 10, 30, 100)
+ENCODER_PROBE_UNITS = (0, 20, 40, 60)
 EARLY_UNITS = 20.0  # offline: a predicted hand above this where the expert's is 0 would close
 
 
@@ -217,6 +218,7 @@ def offline(checkpoint: Path, demos: dict[str, np.ndarray]) -> dict:
             }
         )
     return {
+        "hand_vs_encoder": encoder_sensitivity(policy, images, encoders, open_steps),
         "hand_error_open": float(hand_error[:, open_steps].mean()),
         "hand_error_open_p90": float(np.percentile(hand_error[:, open_steps], 90)),
         "hand_spread_open": float(predicted[:, open_steps, 0].std(axis=0).mean()),
@@ -226,6 +228,26 @@ def offline(checkpoint: Path, demos: dict[str, np.ndarray]) -> dict:
         "ps_error": float(np.abs(predicted[..., 2] - expert[None, :, 2]).mean()),
         "by_distance": bins,
     }
+
+
+def encoder_sensitivity(policy, images, encoders, open_steps: np.ndarray) -> dict:
+    """The mean predicted hand where the expert's is 0, with the hand encoder's reading set to
+    0, 20, 40 and 60 units: how much the policy copies its own hand's state (causal
+    confusion) rather than reading the images. One sampling seed."""
+    import torch
+
+    steps = np.flatnonzero(open_steps)
+    out = {}
+    for units in ENCODER_PROBE_UNITS:
+        probe = encoders[steps].clone()
+        probe[..., 0] = units
+        generator = torch.Generator().manual_seed(0)
+        hands = [
+            policy.predict(images[steps[i : i + 256]], probe[i : i + 256], generator).executed
+            for i in range(0, len(steps), 256)
+        ]
+        out[str(units)] = float(torch.cat(hands)[:, 0, 0].mean())
+    return out
 
 
 def closed_loop(checkpoint: Path, out: Path, workers: int) -> dict:
