@@ -65,7 +65,7 @@ def test_trial_store_refuses_other_folders(tmp_path):
 
 def test_trial_store_opens_after_sigkill_mid_trial(tmp_path):
     path = tmp_path / "trials.zarr"
-    script = Path(__file__).with_name("record_trials_forever.py")
+    script = Path(__file__).parents[1] / "helpers" / "record_trials_forever.py"
     proc = subprocess.Popen(
         [sys.executable, str(script), str(path)], stdout=subprocess.PIPE, text=True
     )

@@ -18,13 +18,15 @@ from hannes_imitation.data.store import DatasetStore, StoreWriter
 
 from helpers import authors_episode_arrays
 
-HERE = Path(__file__).parent
+TESTS = Path(__file__).parents[1]
 
 
 def _child(script, *args, **kwargs):
+    """Run tests/helpers/<script> as `python -m helpers.<name>` from tests/, so that it imports
+    the shared helpers as the tests do."""
     return subprocess.Popen(
-        [sys.executable, str(HERE / script), *map(str, args)],
-        cwd=HERE,
+        [sys.executable, "-m", f"helpers.{Path(script).stem}", *map(str, args)],
+        cwd=TESTS,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -33,7 +33,8 @@ from hannes_imitation.data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_SHAPE 
 from hannes_imitation.data.store import DatasetStore, StoreWriter  # noqa: E402
 from hannes_imitation.errors import HannesError  # noqa: E402
 from hannes_imitation.extras import EXTRA_MODULES  # noqa: E402
-from tiny_store import write_tiny_store  # noqa: E402
+
+from helpers.tiny_store import write_tiny_store  # noqa: E402
 
 LENGTHS = [20, 25, 9, 30]
 
@@ -200,11 +201,11 @@ def test_bad_inputs(store, lossless, tmp_path):
 
 # ------------------------------------------------------------------------------------------------
 # LeRobot itself (0.4.4, in .venv-lerobot: scripts/setup.sh) reads our exports and writes datasets
-# that import here. tests/lerobot_checks.py runs there, once, with every job of this module; each
-# test below checks what its job read. CI sets HANNES_REQUIRE_LEROBOT=1: a missing environment
-# fails there instead of skipping.
+# that import here. tests/helpers/lerobot_checks.py runs there, once, with every job of this
+# module; each test below checks what its job read. CI sets HANNES_REQUIRE_LEROBOT=1: a missing
+# environment fails there instead of skipping.
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCENE_LENGTHS = [12, 7, 15, 9, 11, 6, 8, 10, 5]  # 9 episodes, 83 frames
 CODEC_NAMES = ("h264", "av1", "lossless")
 #: Windows as the policy reads them: 2 palm frames and encoders up to now, 8 actions from now on.
@@ -338,7 +339,7 @@ def lerobot_results(scene, theirs_arrays, tmp_path_factory) -> dict[str, tuple]:
     hf = work / "hf"  # nothing from the user's Hugging Face cache, nothing downloaded
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "HF_DATASETS_OFFLINE": "1", "HF_HOME": str(hf)}
     env["HF_LEROBOT_HOME"] = str(hf / "lerobot")
-    script = Path(__file__).with_name("lerobot_checks.py")
+    script = Path(__file__).parents[1] / "helpers" / "lerobot_checks.py"
     done = subprocess.run(
         [python, str(script), str(work / "jobs.json"), str(work / "results.json")],
         capture_output=True,
@@ -421,7 +422,7 @@ def test_lerobot_reads_windows_with_delta_timestamps(codec, scene, lerobot_resul
 @pytest.mark.parametrize("codec", CODEC_NAMES)
 def test_lerobot_validates_the_metadata(codec, scene, lerobot_results):
     """info.json, stats.json, tasks and episodes as LeRobot loads and checks them (the checks
-    are in tests/lerobot_checks.py: metadata)."""
+    are in tests/helpers/lerobot_checks.py: metadata)."""
     out, _ = _result(lerobot_results, f"metadata-{codec}")
     src = DatasetStore(scene)
     tasks = list(dict.fromkeys(task_of_label(label) for label in src.labels))

@@ -20,7 +20,8 @@ import pytest
 from hannes_imitation.cli import main
 from hannes_imitation.data.report import SECTIONS, build_report, frozen_runs
 from hannes_imitation.data.store import StoreWriter
-from tiny_store import tiny_episode
+
+from helpers.tiny_store import tiny_episode
 
 CLEAN, FROZEN, SATURATED, SHORT, OUT_OF_RANGE = range(5)
 

@@ -18,7 +18,8 @@ from hannes_imitation.data.windows import (
     window_starts,
 )
 from hannes_imitation.errors import HannesError
-from tiny_store import tiny_episode, write_tiny_store
+
+from helpers.tiny_store import tiny_episode, write_tiny_store
 
 
 def test_window_starts_pad_before_to_minus_one_and_after_ta_minus_one():

@@ -15,7 +15,7 @@ from hannes_imitation.data.store import DatasetStore, StoreWriter
 
 from helpers import authors_episode_arrays
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _zarr2_python() -> str:

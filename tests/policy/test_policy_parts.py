@@ -10,7 +10,8 @@ from hannes_imitation.policy.config import PRESETS, PolicyConfig, preset
 from hannes_imitation.policy.normalizer import RangeNormalizer, fit_normalizer
 from hannes_imitation.policy.unet import ConditionalUnet1D
 from hannes_imitation.policy.vision import ImageEncoder
-from tiny_store import write_tiny_store
+
+from helpers.tiny_store import write_tiny_store
 
 
 def test_paper_defaults_and_json_round_trip():

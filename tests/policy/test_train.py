@@ -29,7 +29,8 @@ from hannes_imitation.train import (
     make_accelerator,
     train,
 )
-from tiny_store import write_tiny_store
+
+from helpers.tiny_store import write_tiny_store
 
 TINY = PolicyConfig(
     image_shape=(32, 32), batch_size=16, lr=1e-3, warmup_steps=2, num_workers=0, epochs=4

@@ -12,7 +12,8 @@ from hannes_imitation.policy.checkpoint import META_FILE
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.train import BEST, train
 from hannes_imitation.validate import validate
-from tiny_store import write_tiny_store
+
+from helpers.tiny_store import write_tiny_store
 
 TINY = PolicyConfig(image_shape=(32, 32), batch_size=16, epochs=1, num_workers=0)
 OUTPUTS = (
