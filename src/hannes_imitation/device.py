@@ -3,7 +3,8 @@
 Degrees of freedom, their units, bounds and control types, the control rate, the palm camera's
 geometry and pipeline, and the authors' teleoperation key map all live here; every other module
 imports them instead of repeating a number. Values come from the paper (Sec. III-A) and from the
-authors' code (seed-spec sections 1.3, 1.5, 3.2); where a value is an assumption it says so.
+authors' code (hsp-iit/HannesImitation: `main.py`, `processes/frame_capture.py`,
+`merge_demonstrations.py`); where a value is an assumption it says so.
 """
 
 from __future__ import annotations
@@ -130,8 +131,8 @@ class CameraSpec:
     """The palm camera and the pipeline from its raw frames to the policy's input.
 
     Raw frames arrive upside down and in BGR; the pipeline resizes by ``scale`` (area
-    interpolation), converts BGR to RGB and rotates by 180 degrees, in that order (seed-spec 1.5),
-    identically at merge time and at deployment.
+    interpolation), converts BGR to RGB and rotates by 180 degrees, in that order, identically
+    at merge time and at deployment (`merge_demonstrations.py` of hsp-iit/HannesImitation).
     """
 
     raw_width: int = 640
@@ -143,7 +144,8 @@ class CameraSpec:
     scale: float = 0.2
     rotation_deg: int = 180
     nominal_fps: float = CONTROL_RATE_HZ
-    # Intrinsics at 640x480 (the group's calibration of this camera model, seed-spec 1.3).
+    # Intrinsics at 640x480: the group's calibration of this camera model (`main.py` of
+    # hsp-iit/HannesImitation).
     fx: float = 609.64
     fy: float = 608.78
     cx: float = 323.70
@@ -184,7 +186,7 @@ class KeyBinding:
     description: str
 
 
-#: The authors' keyboard map (pynput), seed-spec 3.2.
+#: The authors' keyboard map (pynput), `main.py` of hsp-iit/HannesImitation.
 TELEOP_KEYS: dict[str, KeyBinding] = {
     b.key: b
     for b in (

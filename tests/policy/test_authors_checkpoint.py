@@ -38,7 +38,8 @@ from hannes_imitation.policy.normalizer import PolicyNormalizer, RangeNormalizer
 
 BACKBONE = "obs_encoder.key_model_map.rgb."
 IMAGENET_MEAN, IMAGENET_STD = [0.485, 0.456, 0.406], [0.229, 0.224, 0.225]
-# Counts the authors printed for their checkpoint (seed-spec 2): ConditionalUnet1D and ResNet-18.
+# Counts the authors printed for their checkpoint (`validate_policy.ipynb` of
+# hsp-iit/HannesImitation): ConditionalUnet1D and ResNet-18.
 UNET_PARAMETERS, RESNET_PARAMETERS = 965_539, 11_176_512
 # A few of diffusion_policy's published names, as they appear in its checkpoints.
 PUBLISHED_KEYS = (

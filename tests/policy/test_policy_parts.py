@@ -80,7 +80,8 @@ def test_normalizer_is_fitted_on_the_given_episodes_only(tmp_path):
 
 
 def test_sizes_match_the_authors_checkpoint():
-    """The parameter counts the authors printed (seed-spec 2): U-Net 965,539, ResNet 11,176,512."""
+    """The parameter counts the authors printed (`validate_policy.ipynb` of
+    hsp-iit/HannesImitation): U-Net 965,539, ResNet 11,176,512."""
     unet = ConditionalUnet1D(input_dim=3, global_cond_dim=2 * (512 + 2))
     assert sum(p.numel() for p in unet.parameters()) == 965_539
     for norm in ("group", "batch"):

@@ -2,8 +2,9 @@
 its training loop, and its checkpoints (safetensors + JSON, no pickle).
 
 Vasile et al. segment the target with DINOv2Det into parts labelled *top-grasp* or *side-grasp*
-(seed-spec 5.1). This segmenter does the same at the scale of this project: each pixel of the
-palm frame is background, top-grasp object or side-grasp object. The object mask is "not
+(Vasile et al., ICRA 2025, arXiv 2502.17265). This segmenter does the same at the scale of
+this project: each pixel of the palm frame is background, top-grasp object or side-grasp
+object. The object mask is "not
 background"; the grasp type the baseline turns to is the vote of the tracked segment's pixels.
 A binary mask alone cannot tell the two apart here: seen along its approach, the banana (taken
 from the top) is as elongated as the mustard bottle (taken from the side).

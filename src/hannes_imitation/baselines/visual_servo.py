@@ -1,7 +1,7 @@
 """The segmentation-based visual-servo wrist controller of Vasile et al. (arXiv 2502.17265), the
 baseline of the paper's Table IV, as a `Policy`.
 
-Three phases, as on the real hand (seed-spec 5.1):
+Three phases, as on the real hand (Vasile et al., ICRA 2025, arXiv 2502.17265):
 
 1. **Transport** (`TRACK`): every 50 ms the segmenter labels the palm frame; the tracker keeps
    one connected segment (the one that continues the previous track, the biggest and most
@@ -98,7 +98,7 @@ class Intrinsics:
 @dataclass(frozen=True)
 class ServoConfig:
     """Gains, limits and thresholds of the baseline (the authors' values are unknown,
-    seed-spec 5.2; these were tuned in the simulation)."""
+    the servo's paper does not give them; these were tuned in the simulation)."""
 
     gain_ps: float = 4.0  # 1/s: P/S angular rate per unit of angular error (proportional)
     gain_fe: float = 4.0  # 1/s: decay rate of the vertical feature error (IBVS)

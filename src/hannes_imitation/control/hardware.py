@@ -1,5 +1,6 @@
 """The real device: the Hannes hand through the authors' `pyHannesAPI`, and the palm camera
-through OpenCV with the authors' settings (seed-spec 3.1, 1.3).
+through OpenCV with the authors' settings (`main.py` and `processes/frame_capture.py` of
+hsp-iit/HannesImitation).
 
 `pyHannesAPI` is private; the adapter uses only the calls the authors' deployment makes, takes
 the module by name (so a stand-in module can be tested in its place) and sends integers rounded,

@@ -1,4 +1,7 @@
-"""Raw per-demonstration recordings in the authors' layout (seed-spec 1.1): read and write.
+"""Raw per-demonstration recordings in the authors' layout: read and write.
+
+The layout is the one `merge_demonstrations.py` and `data_utils.py` of hsp-iit/HannesImitation
+read.
 
 One zarr store per demonstration:
 

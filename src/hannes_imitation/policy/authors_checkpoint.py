@@ -2,10 +2,11 @@
 
 The authors' training script saves one ``torch.save`` dict holding the whole pickled
 ``DiffusionUnetImagePolicy`` of diffusion_policy, its ``policy_state_dict``, the optimizer and
-the noise scheduler as pickled objects, and a history (seed-spec 2.6). Loading that normally
-needs diffusion_policy importable and runs whatever the pickle names. Here it is read with a
-restricted unpickler (`restricted_pickle`) instead: tensors are rebuilt by torch's own
-functions, plain containers are allowed, and every class of the training stack
+the noise scheduler as pickled objects, and a history (their `scripts/train.py`,
+hsp-iit/HannesImitation). Loading that normally needs diffusion_policy importable and runs
+whatever the pickle names. Here it is read with a restricted unpickler (`restricted_pickle`)
+instead: tensors are rebuilt by torch's own functions, plain containers are allowed, and every
+class of the training stack
 (diffusion_policy, diffusers, torch.nn, torchvision, einops, ...) becomes an inert
 `PickledObject` that only records its state; any other global (``os.system``,
 ``builtins.eval``, ...) stops the load. Nothing from the file is executed.

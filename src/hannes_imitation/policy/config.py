@@ -1,8 +1,9 @@
 """The policy's one configuration: model, diffusion and training settings as plain data.
 
-Defaults are the paper's values (Sec. III-C; seed-spec 2). Where the authors' code differs the
-code's choice is an option: ``batch_size=128``, ``vision_norm="batch"``. The config is validated
-on construction and saved as JSON beside every checkpoint, so a run is described by one file.
+Defaults are the paper's values (Sec. III-C; the authors' `scripts/train.py` in
+hsp-iit/HannesImitation). Where the authors' code differs the code's choice is an option:
+``batch_size=128``, ``vision_norm="batch"``. The config is validated on construction and saved
+as JSON beside every checkpoint, so a run is described by one file.
 """
 
 from __future__ import annotations
