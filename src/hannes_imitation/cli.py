@@ -20,6 +20,7 @@ from .data import commands as data_commands
 from .errors import HannesError, InvalidStoreError
 from .policy import commands as policy_commands
 from .sim import commands as sim_commands
+from .sim import require_renderer
 
 EXIT_BAD_INPUT = 2
 
@@ -49,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        require_renderer()
         return args.func(args)
     except InvalidStoreError as exc:
         print(f"error: {exc.path} is not a valid dataset store:", file=sys.stderr)

@@ -9,11 +9,18 @@ import os
 from ..errors import HannesError
 
 RENDERERS = ("egl", "osmesa", "glfw")
-if os.environ.setdefault("MUJOCO_GL", "egl").lower() not in RENDERERS:
-    raise HannesError(
-        f"MUJOCO_GL={os.environ['MUJOCO_GL']!r} is not a renderer MuJoCo knows; use egl (apt "
-        "packages libegl1 libegl-mesa0 libgl1-mesa-dri) or osmesa (apt package libosmesa6)"
-    )
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def require_renderer() -> None:
+    """One clear error for a MUJOCO_GL value that MuJoCo would reject when first imported (the
+    `hannes` command checks it before running anything)."""
+    if os.environ["MUJOCO_GL"].lower() not in RENDERERS:
+        raise HannesError(
+            f"MUJOCO_GL={os.environ['MUJOCO_GL']!r} is not a renderer MuJoCo knows; use egl "
+            "(apt packages libegl1 libegl-mesa0 libgl1-mesa-dri) or osmesa (apt package "
+            "libosmesa6)"
+        )
 
 
 def _register() -> None:
