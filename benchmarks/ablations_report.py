@@ -42,7 +42,7 @@ def _row(result: dict, traces: list[dict]) -> str:
         f"{_rate(loop['seen'])} | {_rate(loop['unseen'])} | {invalid} | "
         f"{100 * wrist / trials:.0f} % | {off['hand_error_open']:.1f} "
         f"({off['hand_error_open_p90']:.0f}) | {off['hand_spread_open']:.1f} | "
-        f"{100 * off['early_close_steps']:.0f} % | {_copying(off)} | {_closing(traces, 20)} | "
+        f"{100 * off['early_close_steps']:.0f} % | {_copying(result)} | {_closing(traces, 20)} | "
         f"{_closing(traces, 80)} |"
     )
 
@@ -67,8 +67,10 @@ def hand_traces(folder: Path) -> list[dict]:
     return traces
 
 
-def _copying(offline: dict) -> str:
-    probe = offline.get("hand_vs_encoder")
+def _copying(result: dict) -> str:
+    if not result["config"]["encoder_inputs"]:
+        return "masked"
+    probe = result["offline"].get("hand_vs_encoder")
     return f"{probe['0']:.0f} → {probe['60']:.0f}" if probe else "–"
 
 
