@@ -12,6 +12,8 @@ from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.diffusion import make_scheduler
 from hannes_imitation.policy.fast import FastPolicy, SamplerPlan, draw_noise, native_available
 
+from helpers.policy_inputs import normalized_gap, observation
+
 TINY = PolicyConfig(image_shape=(32, 32), down_dims=(16, 32), batch_size=4)
 RANGES = torch.tensor([d.span for d in DOFS])
 LOOPS = ["torch", "native"] if native_available() else ["torch"]
@@ -20,18 +22,6 @@ LOOPS = ["torch", "native"] if native_available() else ["torch"]
 @pytest.fixture(autouse=True, scope="module")
 def _cache_and_thread(cache_in_tmp_one_thread):
     """Every test of this module runs with conftest's temporary cache and one torch thread."""
-
-
-def observation(batch=2, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    images = torch.randint(0, 256, (batch, 2, 3, 96, 128), generator=g).to(torch.uint8)
-    encoders = 3000 + 24000 * torch.rand(batch, 2, 2, generator=g)
-    return images, encoders
-
-
-def normalized_gap(policy, a, b) -> float:
-    norm = policy.normalizer.action.normalize
-    return float((norm(a) - norm(b)).abs().max())
 
 
 @pytest.mark.parametrize(

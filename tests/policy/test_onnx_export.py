@@ -13,6 +13,8 @@ from hannes_imitation.policy.checkpoint import save_policy
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.fast import FastPolicy
 
+from helpers.policy_inputs import normalized_gap, observation
+
 pytest.importorskip("onnxscript")
 pytest.importorskip("onnxruntime")
 
@@ -23,18 +25,6 @@ from hannes_imitation.policy.onnx_export import OnnxPolicy
 TINY = PolicyConfig(
     image_shape=(32, 32), down_dims=(16, 32), num_train_timesteps=4, num_inference_steps=4
 )
-
-
-def observation(batch, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    images = torch.randint(0, 256, (batch, 2, 3, 96, 128), generator=g).to(torch.uint8)
-    encoders = 3000 + 24000 * torch.rand(batch, 2, 2, generator=g)
-    return images, encoders
-
-
-def gap(policy, a, b) -> float:
-    norm = policy.normalizer.action.normalize
-    return float((norm(a) - norm(b)).abs().max())
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -80,7 +70,7 @@ def test_the_onnx_runner_gives_the_pytorch_actions_for_the_same_generator(export
     eager = policy.predict(images, encoders, generator=torch.Generator().manual_seed(5))
     out = runner.predict(images, encoders, generator=torch.Generator().manual_seed(5))
     assert out.chunk.shape == eager.chunk.shape and out.executed.shape == (batch, 4, 3)
-    assert gap(policy, out.chunk, eager.chunk) <= 1e-4
+    assert normalized_gap(policy, out.chunk, eager.chunk) <= 1e-4
 
 
 def test_the_onnx_runner_caches_frames_and_checks_their_shape(exported):
@@ -107,7 +97,7 @@ def test_fast_policy_runs_its_loop_on_onnx_runtime_from_the_cached_graph(exporte
     fast = FastPolicy(policy, "exact", denoiser="onnxruntime")
     assert fast.denoiser_backend == "onnxruntime"
     out = fast.predict(images, encoders, generator=torch.Generator().manual_seed(9)).chunk
-    assert gap(policy, out, eager) <= 1e-4
+    assert normalized_gap(policy, out, eager) <= 1e-4
     assert graphs[0].stat().st_mtime_ns == stamp  # same weights: not exported again
     assert len(list((root / "cache" / "denoisers").glob("*.onnx"))) == 1
 
