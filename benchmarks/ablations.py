@@ -26,6 +26,7 @@ import dataclasses
 import itertools
 import json
 import platform
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,11 +181,10 @@ def train_variant(variant: Variant, store: Path, out: Path) -> float:
     return spent
 
 
-def offline(checkpoint: Path, demos: dict[str, np.ndarray]) -> dict:
+def offline(policy, demos: dict[str, np.ndarray]) -> dict:
     """The hand action's error and spread over sampling seeds on the held-out replays."""
     import torch
 
-    policy = load_policy(checkpoint)
     to = policy.config.obs_steps
     episodes = demos["episode"]
     index = np.arange(len(episodes))
@@ -258,8 +258,6 @@ def closed_loop(checkpoint: Path, out: Path, workers: int) -> dict:
             report = json.loads((folder / "results.json").read_text())
         else:
             if folder.exists():  # an interrupted evaluation: start it again
-                import shutil
-
                 shutil.rmtree(folder)
             report = evaluate(
                 str(checkpoint),
@@ -272,24 +270,20 @@ def closed_loop(checkpoint: Path, out: Path, workers: int) -> dict:
                 videos=1,
                 inference="exact",
             )
-        results[side] = summarize_trials(report["trials"])
+        results[side] = summarize(report)
     return results
 
 
-def summarize_trials(trials: list[dict]) -> dict:
-    """Success (invalid trials are failures), invalid trials, wrist right and closing lead."""
-    won = sum(t["success"] and not t["sim_invalid"] for t in trials)
-    leads = [
-        t["extra"]["arrival_s"] - t["extra"]["close_started_s"]
-        for t in trials
-        if t["extra"].get("close_started_s") is not None
-    ]
+def summarize(report: dict) -> dict:
+    """The evaluation's overall success (its table counts invalid trials as failures), its
+    invalid trials and how often the wrist was right."""
+    trials = report["trials"]
+    overall = report["table"]["overall"]
     return {
-        "trials": len(trials),
-        "won": won,
+        "trials": overall["trials"],
+        "won": overall["successes"],
         "invalid": sum(bool(t["sim_invalid"]) for t in trials),
         "wrist_right": sum(bool(t["extra"].get("wrist_right")) for t in trials),
-        "closing_lead_s": leads,
     }
 
 
@@ -303,11 +297,12 @@ def run_variant(variant: Variant, store: Path, out: Path, workers: int) -> dict:
     if variant.source is None:
         train_s = train_variant(variant, store, out)
     checkpoint = checkpoint_of(variant, out)
+    policy = load_policy(checkpoint)
     result = {
         "variant": dataclasses.asdict(variant),
         "train_s": train_s,
-        "config": load_policy(checkpoint).config.to_dict(),
-        "offline": offline(checkpoint, held_out_demos(out)),
+        "config": policy.config.to_dict(),
+        "offline": offline(policy, held_out_demos(out)),
         "closed_loop": closed_loop(checkpoint, folder, workers),
         "machine": platform.processor() or platform.machine(),
     }
