@@ -79,6 +79,11 @@ VARIANTS = (
         (f"epochs={BASE_EPOCHS}", "vision_backbone=resnet10"),
     ),
     Variant(
+        "resnet10-noisings-4",
+        "ResNet-10, 4 noisings per sample (one image encoding each)",
+        (f"epochs={BASE_EPOCHS}", "vision_backbone=resnet10", "noisings_per_sample=4"),
+    ),
+    Variant(
         "crop",
         "random-crop augmentation, 90 % of the frame (44x58 of 48x64)",
         (f"epochs={BASE_EPOCHS}", "crop_shape=[44,58]"),

@@ -97,6 +97,22 @@ def test_loss_is_a_finite_scalar_with_gradients():
     assert policy.vision.backbone.conv1.weight.grad is not None
 
 
+def test_several_noisings_per_sample_share_one_encoding_of_the_observation():
+    policy = make_policy(PolicyConfig(image_shape=(32, 32), batch_size=4, noisings_per_sample=3))
+    policy.train()
+    rows = {"vision": [], "unet": []}
+    policy.vision.register_forward_hook(lambda m, args, out: rows["vision"].append(len(args[0])))
+    policy.unet.register_forward_hook(lambda m, args, out: rows["unet"].append(len(args[0])))
+    images, encoders = observation(4)
+    actions = torch.rand(4, 8, 3) * torch.tensor([100.0, 100.0, 60.0]) - torch.tensor([0, 0, 30.0])
+    loss = policy.loss(images, encoders, actions)
+    loss.backward()
+    assert rows == {"vision": [4 * 2], "unet": [3 * 4]}  # To = 2 frames per sample, encoded once
+    assert torch.isfinite(loss) and policy.vision.backbone.conv1.weight.grad is not None
+    with pytest.raises(HannesError, match="noisings_per_sample"):
+        PolicyConfig(noisings_per_sample=0)
+
+
 def test_checkpoint_round_trip_gives_the_same_actions(tmp_path):
     policy = make_policy()
     save_policy(policy, tmp_path / "ckpt", dataset_fingerprint="abc", extra={"epoch": 3})

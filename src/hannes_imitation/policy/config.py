@@ -55,7 +55,9 @@ class PolicyConfig:
     clip_sample: bool = True
     prediction_type: str = "epsilon"
     sampler: str = "ddpm"
-    # Training.
+    # Training. `noisings_per_sample`: (noise, diffusion step) pairs per sample, all conditioned on
+    # one encoding of its observation; the image encoder, most of a step's cost, runs once.
+    noisings_per_sample: int = 1
     batch_size: int = 256
     epochs: int = 100
     lr: float = 1e-4
@@ -135,6 +137,8 @@ class PolicyConfig:
             p.append("grad_clip must be > 0 (or null for no clipping)")
         if self.num_workers < 0:
             p.append("num_workers must be >= 0")
+        if self.noisings_per_sample < 1:
+            p.append("noisings_per_sample must be >= 1")
         return p
 
     @property

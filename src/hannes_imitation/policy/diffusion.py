@@ -87,9 +87,13 @@ class DiffusionPolicy(nn.Module):
         return torch.cat((features, lowdim), dim=-1).reshape(b, -1)
 
     def loss(self, images: torch.Tensor, encoders: torch.Tensor, actions: torch.Tensor):
-        """Mean squared error of the denoiser's target over the whole (horizon, 3) chunk."""
+        """Mean squared error of the denoiser's target over the whole (horizon, 3) chunk, for
+        `noisings_per_sample` noisings of each chunk under one encoding of its observation."""
         cond = self.global_condition(images, encoders)
         clean = self.normalizer.action.normalize(actions.float())
+        if self.config.noisings_per_sample > 1:
+            cond = cond.repeat_interleave(self.config.noisings_per_sample, dim=0)
+            clean = clean.repeat_interleave(self.config.noisings_per_sample, dim=0)
         noise = torch.randn_like(clean)
         steps = torch.randint(
             0, self.config.num_train_timesteps, (len(clean),), device=clean.device

@@ -10,6 +10,7 @@ from the trial's seed, so a trial's frames are reproducible.
 
 from __future__ import annotations
 
+import math
 from functools import cache
 
 import cv2
@@ -39,9 +40,21 @@ def blur_sigma(distance_m: float) -> float:
 
 @cache
 def _vignette(height: int, width: int) -> np.ndarray:
+    """(height, width, 3) float32 brightness factors (all 3 channels: no broadcast per frame)."""
     y, x = np.mgrid[0:height, 0:width].astype(np.float32)
     r2 = ((x - width / 2) / (width / 2)) ** 2 + ((y - height / 2) / (height / 2)) ** 2
-    return (1 - VIGNETTE * r2 / 2)[..., None]
+    return np.repeat((1 - VIGNETTE * r2 / 2)[..., None], 3, axis=2)
+
+
+def _ray_grid() -> np.ndarray:
+    """(VIEW_RAYS**2, 3) unit directions in the camera frame over the middle of the view."""
+    a, b = np.meshgrid(np.linspace(-0.3, 0.3, VIEW_RAYS), np.linspace(-0.25, 0.25, VIEW_RAYS))
+    grid = np.stack([a.T.ravel(), b.T.ravel(), -np.ones(VIEW_RAYS**2)], axis=1)
+    return grid / np.linalg.norm(grid, axis=1, keepdims=True)
+
+
+RAY_GRID = _ray_grid()
+NO_HIT_M = 5.0
 
 
 def view_distance(
@@ -49,26 +62,25 @@ def view_distance(
 ) -> float:
     """Median distance (m) along a grid of rays through the middle of the camera's view to the
     first visible surface: what the lens has to focus on (5 m when nothing is hit)."""
-    origin = data.cam_xpos[camera]
-    rot = data.cam_xmat[camera].reshape(3, 3)
+    directions = RAY_GRID @ data.cam_xmat[camera].reshape(3, 3).T
     groups = np.array([1, 1, 1, 0, 0, 0], np.uint8)  # the rendered groups
-    geom = np.zeros(1, np.int32)
-    hits = []
-    for a in np.linspace(-0.3, 0.3, VIEW_RAYS):
-        for b in np.linspace(-0.25, 0.25, VIEW_RAYS):
-            direction = rot @ np.array([a, b, -1.0])
-            d = mujoco.mj_ray(
-                model,
-                data,
-                origin,
-                direction / np.linalg.norm(direction),
-                groups,
-                1,
-                exclude_body,
-                geom,
-            )
-            hits.append(d if d >= 0 else 5.0)
-    return float(np.median(hits))
+    geoms = np.zeros(len(RAY_GRID), np.int32)
+    hits = np.zeros(len(RAY_GRID))
+    mujoco.mj_multiRay(
+        model,
+        data,
+        data.cam_xpos[camera],
+        directions.ravel(),
+        groups,
+        1,
+        exclude_body,
+        geoms,
+        hits,
+        None,
+        len(RAY_GRID),
+        2 * NO_HIT_M,
+    )
+    return float(np.median(np.where(hits >= 0, hits, NO_HIT_M)))
 
 
 class CameraEffects:
@@ -105,10 +117,14 @@ class CameraEffects:
         if sigma > 0.3:
             image = cv2.GaussianBlur(image, (0, 0), sigma)
         # The gain in effect was set from earlier frames; then it moves towards this one's need.
-        frame = image * (_vignette(height, width) * self.gain)
+        # (float32 throughout, in place: a frame is processed 20 times a second per trial)
+        frame = image.astype(np.float32)
+        frame *= _vignette(height, width)
+        frame *= np.float32(self.gain)
         mean = float(np.mean(cv2.mean(image)[:3])) * (1 - VIGNETTE / 3)
-        wanted = np.clip(TARGET_GREY / max(mean, 1.0), *GAIN_RANGE)
-        self.gain += (wanted - self.gain) * (1 - np.exp(-self.period_s / EXPOSURE_LAG_S))
+        wanted = float(np.clip(TARGET_GREY / max(mean, 1.0), *GAIN_RANGE))
+        self.gain += (wanted - self.gain) * (1 - math.exp(-self.period_s / EXPOSURE_LAG_S))
         # Independent pixel noise averages down by `scale` in the downsampling: draw it larger.
-        frame += self._noise(frame.shape) * (NOISE_GREY * np.sqrt(self.gain) * scale)
+        noise = self._noise(frame.shape) * np.float32(NOISE_GREY * math.sqrt(self.gain) * scale)
+        frame += noise
         return np.clip(frame, 0, 255, out=frame).astype(np.uint8)

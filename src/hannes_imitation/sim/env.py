@@ -9,8 +9,6 @@ integrated into an angle held by a stiff servo (a geared motor does not drift un
 
 from __future__ import annotations
 
-import functools
-import importlib.util
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -31,12 +29,12 @@ from ..device import (
     wrist_fe_deg,
     wrist_fe_units,
 )
-from ..errors import HannesError
 from ..frames import to_policy_frame
 from .camera_effects import CameraEffects, view_distance
 from .grasp import GraspPlan, plan_grasp
 from .hand import TENDON_CLOSED
 from .objects import ObjectSpec, get_object
+from .renderer import SceneRenderer
 from .scene import HANDOVER_WELD, OBJECT_BODY, PARTNER_HAND, build_scene
 from .user import SimulatedUser, pre_grasp, start_in_view
 
@@ -59,14 +57,6 @@ USER_JOINTS = ("user_x", "user_y", "user_z", "user_yaw", "user_pitch")
 # Without raw frames the palm camera renders at 1.5 times the policy size, not at 640x480:
 # area-downsampled, it gives nearly the same policy frame in a fraction of the time.
 POLICY_RENDER_SIZE = (3 * CAMERA.policy_width // 2, 3 * CAMERA.policy_height // 2)
-
-
-@functools.cache
-def _load_triton_before_mesa() -> None:
-    """Import triton (which torch imports lazily) before Mesa's software renderer starts: both
-    carry their own LLVM, and triton loaded after a Mesa EGL context segfaults the process."""
-    if importlib.util.find_spec("triton") is not None:
-        importlib.import_module("triton")
 
 
 @dataclass
@@ -150,7 +140,7 @@ class GraspSim:
         self.initial_wrist, start = self._choose_start(rng)
         self.user = SimulatedUser(self.plan, start, rng)
         self._noise = np.random.default_rng(seed + 7919)
-        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}  # by size, made on first use
+        self._renderers: dict[tuple[int, int], SceneRenderer] = {}  # by size, made on first use
         self.camera_effects = CameraEffects(seed, CONTROL_PERIOD_S)
         self.reset()
 
@@ -373,18 +363,10 @@ class GraspSim:
         return self.time >= EPISODE_SECONDS - 1e-9
 
     # -- sensors -----------------------------------------------------------------------------
-    def _renderer_for(self, width: int, height: int) -> mujoco.Renderer:
+    def _renderer_for(self, width: int, height: int) -> SceneRenderer:
         """One renderer per image size, created on first use (never before a fork)."""
         if (width, height) not in self._renderers:
-            _load_triton_before_mesa()
-            try:
-                self._renderers[width, height] = mujoco.Renderer(self.model, height, width)
-            except Exception as exc:
-                raise HannesError(
-                    f"no working MuJoCo renderer ({exc}); install apt packages libegl1 "
-                    "libegl-mesa0 libgl1-mesa-dri and set MUJOCO_GL=egl (or libosmesa6 and "
-                    "MUJOCO_GL=osmesa)"
-                ) from exc
+            self._renderers[width, height] = SceneRenderer(self.model, width, height)
         return self._renderers[width, height]
 
     def render(
@@ -394,9 +376,7 @@ class GraspSim:
         height: int = CAMERA.raw_height,
     ) -> np.ndarray:
         """RGB render of a camera (the palm camera upright, as the policy sees it)."""
-        renderer = self._renderer_for(width, height)
-        renderer.update_scene(self.data, camera)
-        return renderer.render()
+        return self._renderer_for(width, height).render(self.data, camera)
 
     def object_mask(
         self,
@@ -405,15 +385,8 @@ class GraspSim:
         height: int = CAMERA.raw_height,
     ) -> np.ndarray:
         """Ground-truth segmentation: which pixels of an upright render show the object."""
-        renderer = self._renderer_for(width, height)
-        renderer.enable_segmentation_rendering()
-        try:
-            renderer.update_scene(self.data, camera)
-            ids = renderer.render()
-        finally:
-            renderer.disable_segmentation_rendering()
-        geom = ids[..., 1] == mujoco.mjtObj.mjOBJ_GEOM
-        return geom & (self.model.geom_bodyid[np.where(geom, ids[..., 0], 0)] == self._object)
+        geoms = self._renderer_for(width, height).geom_ids(self.data, camera)
+        return (geoms >= 0) & (self.model.geom_bodyid[geoms] == self._object)
 
     def observe(self) -> Observation:
         encoders = np.array([self.hand_units(), self.fe_units()])
