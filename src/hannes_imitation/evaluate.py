@@ -156,6 +156,28 @@ def check_policy_spec(policy: str) -> None:
     read_metadata(policy)
 
 
+class ClosingOnsets:
+    """When the hand's set-point first reached `threshold` (units), and when the closure it
+    stayed in to the end began, with the wrist's error then. The wrist is judged at the final
+    closure: a hand that wavers past the threshold early and opens again has not started its
+    grasp."""
+
+    def __init__(self, threshold: float):
+        self.threshold = threshold
+        self.first_s: float | None = None
+        self.final_s: float | None = None
+        self.final_error: float | None = None
+
+    def update(self, time: float, hand_setpoint: float, wrist_error) -> None:
+        """One tick; `wrist_error()` gives the palm's angle to the plan (called at onsets only)."""
+        if hand_setpoint < self.threshold:
+            self.final_s = self.final_error = None
+        elif self.final_s is None:
+            self.final_s, self.final_error = time, wrist_error()
+            if self.first_s is None:
+                self.first_s = time
+
+
 def run_trial(job: TrialJob) -> TrialOutcome:
     """One closed-loop trial in the simulation."""
     import torch
@@ -191,13 +213,10 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         name = f"{job.scenario}_{job.object_name}_{job.index:03d}"
         writer = TrialStore(job.trial_store).begin(label, name=name)
     panels: list[np.ndarray] = []
-    wrist_at_close: list[float] = []
-    close_started: list[float] = []
+    closing = ClosingOnsets(CLOSING_UNITS)
 
     def on_tick(tick) -> None:
-        if not wrist_at_close and sim.hand_setpoint >= CLOSING_UNITS:
-            wrist_at_close.append(sim.approach_error_deg())
-            close_started.append(sim.time)
+        closing.update(sim.time, sim.hand_setpoint, sim.approach_error_deg)
         if writer is not None:
             writer.add_tick(tick)
         if job.video:
@@ -221,12 +240,14 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         sim.close()
     summary = result.summary()
     extra = policy.trial_report(sim) if hasattr(policy, "trial_report") else {}
-    # how right the wrist was when the hand started closing, for every policy
-    error = wrist_at_close[0] if wrist_at_close else sim.approach_error_deg()
+    # how right the wrist was when the hand started the closure it ended the trial in
+    error = closing.final_error if closing.final_error is not None else sim.approach_error_deg()
     extra.update(wrist_error_deg=error, wrist_right=error <= WRIST_TOLERANCE_DEG)
-    # when the hand started closing against when the user's approach reached the grasp pose
+    # when the hand first started closing, and started its final closure, against when the
+    # user's approach reached the grasp pose
     extra.update(
-        close_started_s=close_started[0] if close_started else None,
+        close_started_s=closing.first_s,
+        final_close_s=closing.final_s,
         arrival_s=sim.user.arrival_time,
     )
     if writer is not None:

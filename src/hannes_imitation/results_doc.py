@@ -344,7 +344,8 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         "",
         "The naive baseline moves no wrist joint; the simulated user closes the hand at grasp "
         "distance. *Wrist right*: the palm's normal within 20° of the grasp plan's approach when "
-        "the hand starts closing.",
+        "the hand starts the closure it ends the trial in (its set-point past 5 units from then "
+        "on; a hand that wavers past 5 units and opens again is judged at its later closure).",
         "",
         *_all_policies(out),
         "### Targets",

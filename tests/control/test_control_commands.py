@@ -10,7 +10,7 @@ import pytest
 from hannes_imitation.cli import build_parser, main
 from hannes_imitation.control.trial_store import read_trials
 from hannes_imitation.data.raw import read_raw_demo
-from hannes_imitation.evaluate import TrialJob, run_trial, wilson_interval
+from hannes_imitation.evaluate import ClosingOnsets, TrialJob, run_trial, wilson_interval
 from hannes_imitation.sim.collect import run_demo
 
 
@@ -195,3 +195,15 @@ def test_wilson_interval_matches_the_formula():
     assert hi == pytest.approx(1.0) and lo == pytest.approx(0.7225, abs=1e-4)
     lo, hi = wilson_interval(5, 10)
     assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+
+
+def test_the_wrist_is_judged_at_the_closure_the_hand_ends_in():
+    onsets = ClosingOnsets(threshold=5.0)
+    errors = iter([40.0, 8.0])  # the wrist's error at each onset, in order
+    # wavers past the threshold at 0.5 s, opens again, then closes for good at 2 s
+    for time, hand in [(0.0, 0), (0.5, 7), (1.0, 3), (1.5, 4), (2.0, 6), (2.5, 30), (3.0, 90)]:
+        onsets.update(time, hand, lambda: next(errors))
+    assert (onsets.first_s, onsets.final_s, onsets.final_error) == (0.5, 2.0, 8.0)
+    never = ClosingOnsets(threshold=5.0)
+    never.update(0.0, 2.0, lambda: 0.0)
+    assert (never.first_s, never.final_s, never.final_error) == (None, None, None)
