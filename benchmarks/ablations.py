@@ -61,6 +61,7 @@ class Variant:
     overrides: tuple[str, ...] = ()  # `--set` assignments on the cpu-small preset
     source: str | None = None  # reuse this variant's training...
     inference: str | None = None  # ...with "raw-weights" (no EMA) or "ddim"
+    run: str | None = None  # a run trained elsewhere (on another store): only measured here
 
 
 BASE_EPOCHS = 10
@@ -82,6 +83,12 @@ VARIANTS = (
         "resnet10-noisings-4",
         "ResNet-10, 4 noisings per sample (one image encoding each)",
         (f"epochs={BASE_EPOCHS}", "vision_backbone=resnet10", "noisings_per_sample=4"),
+    ),
+    Variant(
+        "full-store",
+        "ResNet-10 on the whole v2 store (437 demos), 4 epochs: 2,696 steps",
+        ("vision_backbone=resnet10", "epochs=4"),
+        run="runs/reproduce-v2/run",
     ),
     Variant(
         "crop",
@@ -146,6 +153,8 @@ def held_out_demos(out: Path) -> dict[str, np.ndarray]:
 
 def checkpoint_of(variant: Variant, out: Path) -> Path:
     """The variant's checkpoint, derived from its source's run for inference-only variants."""
+    if variant.run is not None:
+        return Path(variant.run) / BEST
     if variant.source is None:
         return out / variant.name / "run" / BEST
     folder = out / variant.name / "checkpoint"
@@ -175,6 +184,9 @@ def train_variant(variant: Variant, store: Path, out: Path) -> float:
     timing = out / variant.name / "train_s.json"
     if timing.exists():
         return json.loads(timing.read_text())["train_s"]
+    if variant.run is not None:  # trained elsewhere: its training loop's own time
+        history = [json.loads(line) for line in open(Path(variant.run) / "history.jsonl")]
+        return sum(h["train_samples"] / h["samples_per_s"] for h in history)
     started = time.perf_counter()
     config = preset("cpu-small").with_overrides(list(variant.overrides))
     if (run / LAST / STATE_FILE).exists():
