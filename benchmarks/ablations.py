@@ -91,6 +91,12 @@ VARIANTS = (
         run="runs/reproduce-v2/run",
     ),
     Variant(
+        "full-store-noisings-4",
+        "ResNet-10, 4 noisings per sample, the whole v2 store, 3 epochs: 2,022 steps",
+        ("vision_backbone=resnet10", "noisings_per_sample=4", "epochs=3"),
+        run="runs/long/resnet10-n4-e3",
+    ),
+    Variant(
         "crop",
         "random-crop augmentation, 90 % of the frame (44x58 of 48x64)",
         (f"epochs={BASE_EPOCHS}", "crop_shape=[44,58]"),
