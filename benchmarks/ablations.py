@@ -1,6 +1,7 @@
 """Why does the learned policy close early? Ablations of the CPU preset on one fixed store.
 
-Each variant trains the cpu-small preset with one change on the same store (seeds fixed), then
+Each variant trains the cpu-small preset as it was before these ablations changed it (ResNet-18,
+one noising per sample: `ABLATED_PRESET`) with one change on the same store (seeds fixed), then
 is measured the same way:
 
 - offline, on held-out expert demonstrations replayed in the simulation with the palm's
@@ -65,6 +66,8 @@ class Variant:
 
 
 BASE_EPOCHS = 10
+# cpu-small as it was when these ablations chose its encoder and noisings: every variant's base
+ABLATED_PRESET = ("vision_backbone=resnet18", "noisings_per_sample=1")
 VARIANTS = (
     Variant("base", "cpu-small, 10 epochs", (f"epochs={BASE_EPOCHS}",)),
     Variant(
@@ -194,7 +197,7 @@ def train_variant(variant: Variant, store: Path, out: Path) -> float:
         history = [json.loads(line) for line in open(Path(variant.run) / "history.jsonl")]
         return sum(h["train_samples"] / h["samples_per_s"] for h in history)
     started = time.perf_counter()
-    config = preset("cpu-small").with_overrides(list(variant.overrides))
+    config = preset("cpu-small").with_overrides([*ABLATED_PRESET, *variant.overrides])
     if (run / LAST / STATE_FILE).exists():
         train(None, run, resume=True)
     else:

@@ -241,9 +241,13 @@ PRESETS: dict[str, PolicyConfig] = {
     "paper": PolicyConfig(),
     # A 2-core CPU in ~30 min on a 60-demo store: half-resolution images (4x fewer ResNet
     # FLOPs), batch 64 with a higher lr, warm-up and epochs scaled to a small store, EMA on for a
-    # steadier small-batch model. Architecture, horizons and diffusion are the paper's.
+    # steadier small-batch model. From docs/ablations.md: ResNet-10 (as good per step, 1.65x
+    # faster) and 4 noisings per sample (the hand error where open halved at the same steps and
+    # cost). Horizons and diffusion are the paper's.
     "cpu-small": PolicyConfig(
         image_shape=(48, 64),
+        vision_backbone="resnet10",
+        noisings_per_sample=4,
         batch_size=64,
         epochs=25,
         lr=3e-4,
