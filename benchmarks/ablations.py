@@ -194,7 +194,8 @@ def train_variant(variant: Variant, store: Path, out: Path) -> float:
     if timing.exists():
         return json.loads(timing.read_text())["train_s"]
     if variant.run is not None:  # trained elsewhere: its training loop's own time
-        history = [json.loads(line) for line in open(Path(variant.run) / "history.jsonl")]
+        lines = (Path(variant.run) / "history.jsonl").read_text().splitlines()
+        history = [json.loads(line) for line in lines]
         return sum(h["train_samples"] / h["samples_per_s"] for h in history)
     started = time.perf_counter()
     config = preset("cpu-small").with_overrides([*ABLATED_PRESET, *variant.overrides])
