@@ -173,10 +173,11 @@ def plot_comparison(out: Path, path: Path) -> Path | None:
             label=f"{label} (paper, real hand)",
         )
     ax.set_xticks(x, SCENARIOS)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.3)  # headroom above the bars for the legend
+    ax.set_yticks(np.linspace(0, 1, 6))
     ax.set_ylabel("success rate")
     ax.set_title("Unseen objects: Diffusion Policy vs visual servo (Table IV)", fontsize=9)
-    ax.legend(fontsize=7, ncol=2, loc="lower left")
+    ax.legend(fontsize=7, ncol=2, loc="upper center")
     fig.tight_layout()
     fig.savefig(path, dpi=150)
     plt.close(fig)
