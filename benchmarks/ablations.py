@@ -194,9 +194,9 @@ def train_variant(variant: Variant, store: Path, out: Path) -> float:
     if timing.exists():
         return json.loads(timing.read_text())["train_s"]
     if variant.run is not None:  # trained elsewhere: its training loop's own time
-        lines = (Path(variant.run) / "history.jsonl").read_text().splitlines()
-        history = [json.loads(line) for line in lines]
-        return sum(h["train_samples"] / h["samples_per_s"] for h in history)
+        from ablations_report import training_minutes
+
+        return 60 * training_minutes(Path(variant.run))
     started = time.perf_counter()
     config = preset("cpu-small").with_overrides([*ABLATED_PRESET, *variant.overrides])
     if (run / LAST / STATE_FILE).exists():

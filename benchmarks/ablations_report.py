@@ -135,7 +135,8 @@ def write_report(out: Path, page: Path, variants) -> None:
         if (out / v.name / "result.json").exists():
             result = json.loads((out / v.name / "result.json").read_text())
             if v.source is None:
-                result["train_min"] = training_minutes(out / v.name / "run")
+                run = Path(v.run) if v.run else out / v.name / "run"
+                result["train_min"] = training_minutes(run)
             results.append(result)
     traces = {r["variant"]["name"]: hand_traces(out / r["variant"]["name"]) for r in results}
     missing = [v.name for v in variants if not (out / v.name / "result.json").exists()]
