@@ -71,9 +71,7 @@ class SceneRenderer:
     def render(self, data: mujoco.MjData, camera: str) -> np.ndarray:
         """(height, width, 3) uint8 RGB, upright."""
         self._draw(data, camera)
-        rgb = np.empty((self.height, self.width, 3), np.uint8)
-        mujoco.mjr_readPixels(rgb, None, self._rect, self._mjr)
-        return rgb[::-1]
+        return self._read_rgb()
 
     def geom_ids(self, data: mujoco.MjData, camera: str) -> np.ndarray:
         """(height, width) int: the model geom each pixel shows, -1 for none."""
@@ -81,12 +79,11 @@ class SceneRenderer:
         flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
         try:
             self._draw(data, camera)
-            rgb = np.empty((self.height, self.width, 3), np.uint8)
-            mujoco.mjr_readPixels(rgb, None, self._rect, self._mjr)
+            rgb = self._read_rgb()
         finally:
             flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
         # each scene geom is drawn in the colour of its segment id + 1 (24 bits; 0: nothing)
-        colour = rgb[::-1].astype(np.int32) @ np.array([1, 1 << 8, 1 << 16], np.int32)
+        colour = rgb.astype(np.int32) @ np.array([1, 1 << 8, 1 << 16], np.int32)
         to_model = np.full(self.scene.ngeom + 1, -1)
         for g in self.scene.geoms[: self.scene.ngeom]:
             if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
@@ -110,6 +107,12 @@ class SceneRenderer:
         # renderers share the GL context: bind this one's offscreen buffer for each frame
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._mjr)
         mujoco.mjr_render(self._rect, self.scene, self._mjr)
+
+    def _read_rgb(self) -> np.ndarray:
+        """The frame just drawn, (height, width, 3) uint8, upright (GL reads it bottom up)."""
+        rgb = np.empty((self.height, self.width, 3), np.uint8)
+        mujoco.mjr_readPixels(rgb, None, self._rect, self._mjr)
+        return rgb[::-1]
 
     def _leave_out_unseen(self, data: mujoco.MjData, camera: int) -> None:
         """Mark the scene's geoms whose bounding sphere is outside the view frustum as not to
