@@ -100,6 +100,18 @@ VARIANTS = (
         run="runs/long/resnet10-n4-e3",
     ),
     Variant(
+        "full-store-crop",
+        "full-store-noisings-4 with random crops of 90 % of the frame (44x58 of 48x64)",
+        ("vision_backbone=resnet10", "noisings_per_sample=4", "epochs=3", "crop_shape=[44,58]"),
+        run="runs/long/crop-n4-e3",
+    ),
+    Variant(
+        "full-store-stride-4",
+        "full-store-noisings-4 observing frames 4 steps (0.2 s) apart instead of consecutive",
+        ("vision_backbone=resnet10", "noisings_per_sample=4", "epochs=3", "obs_stride=4"),
+        run="runs/long/stride4-n4-e3",
+    ),
+    Variant(
         "crop",
         "random-crop augmentation, 90 % of the frame (44x58 of 48x64)",
         (f"epochs={BASE_EPOCHS}", "crop_shape=[44,58]"),
@@ -212,12 +224,12 @@ def offline(policy, demos: dict[str, np.ndarray]) -> dict:
     """The hand action's error and spread over sampling seeds on the held-out replays."""
     import torch
 
-    to = policy.config.obs_steps
+    lags = np.array(policy.config.obs_lags)
     episodes = demos["episode"]
     index = np.arange(len(episodes))
     starts = np.array([np.flatnonzero(episodes == e)[0] for e in episodes])
-    # observation window of step t: steps t-To+1..t, repeated at the episode's start
-    window = np.maximum(index[:, None] + np.arange(1 - to, 1)[None], starts[:, None])
+    # observation window of step t: the steps `obs_lags` before it, repeated at the start
+    window = np.maximum(index[:, None] - lags[None], starts[:, None])
     images = torch.from_numpy(demos["images"][window]).permute(0, 1, 4, 2, 3)
     encoders = torch.from_numpy(demos["encoders"][window]).float()
     hands = []

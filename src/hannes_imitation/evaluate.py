@@ -158,7 +158,7 @@ def check_policy_spec(policy: str) -> None:
 
 class ClosingOnsets:
     """When the hand's set-point first reached `threshold` (units), and when the closure it
-    stayed in to the end began, with the wrist's error then. The wrist is judged at the final
+    stayed in to the end began, with the wrist's state then. The wrist is judged at the final
     closure: a hand that wavers past the threshold early and opens again has not started its
     grasp."""
 
@@ -166,16 +166,36 @@ class ClosingOnsets:
         self.threshold = threshold
         self.first_s: float | None = None
         self.final_s: float | None = None
-        self.final_error: float | None = None
+        self.final_wrist = None
 
-    def update(self, time: float, hand_setpoint: float, wrist_error) -> None:
-        """One tick; `wrist_error()` gives the palm's angle to the plan (called at onsets only)."""
+    def update(self, time: float, hand_setpoint: float, wrist) -> None:
+        """One tick; `wrist()` gives the wrist's state to keep (called at onsets only)."""
         if hand_setpoint < self.threshold:
-            self.final_s = self.final_error = None
+            self.final_s = self.final_wrist = None
         elif self.final_s is None:
-            self.final_s, self.final_error = time, wrist_error()
+            self.final_s, self.final_wrist = time, wrist()
             if self.first_s is None:
                 self.first_s = time
+
+
+#: How far P/S turned from its start, against the turn the plan needed (`ps_turn`).
+PS_TURNS = ("on plan", "not turned", "wrong way", "short", "past")
+
+
+def ps_turn(start_deg: float, plan_deg: float, reached_deg: float) -> str:
+    """Where the P/S rotation ended up, the way a failed trial is read: within
+    WRIST_TOLERANCE_DEG of the plan, hardly turned, turned away from the plan, stopped short
+    of it, or turned past it. P/S has no encoder, so the policy has to see the turn."""
+    from .sim.env import WRIST_TOLERANCE_DEG
+
+    needed, turned = plan_deg - start_deg, reached_deg - start_deg
+    if abs(reached_deg - plan_deg) <= WRIST_TOLERANCE_DEG:
+        return "on plan"
+    if abs(turned) < WRIST_TOLERANCE_DEG:
+        return "not turned"
+    if turned * needed < 0:
+        return "wrong way"
+    return "short" if abs(turned) < abs(needed) else "past"
 
 
 def run_trial(job: TrialJob) -> TrialOutcome:
@@ -214,9 +234,13 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         writer = TrialStore(job.trial_store).begin(label, name=name)
     panels: list[np.ndarray] = []
     closing = ClosingOnsets(CLOSING_UNITS)
+    ps_start_deg = float(np.degrees(sim.ps_angle))
+
+    def wrist_state() -> tuple[float, float]:
+        return sim.approach_error_deg(), float(np.degrees(sim.ps_angle))
 
     def on_tick(tick) -> None:
-        closing.update(sim.time, sim.hand_setpoint, sim.approach_error_deg)
+        closing.update(sim.time, sim.hand_setpoint, wrist_state)
         if writer is not None:
             writer.add_tick(tick)
         if job.video:
@@ -240,9 +264,18 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         sim.close()
     summary = result.summary()
     extra = policy.trial_report(sim) if hasattr(policy, "trial_report") else {}
-    # how right the wrist was when the hand started the closure it ended the trial in
-    error = closing.final_error if closing.final_error is not None else sim.approach_error_deg()
-    extra.update(wrist_error_deg=error, wrist_right=error <= WRIST_TOLERANCE_DEG)
+    # how right the wrist was when the hand started the closure it ended the trial in (at the
+    # end where it never closed), and how far P/S had turned from its start against the plan
+    error, ps_deg = closing.final_wrist or wrist_state()
+    ps_plan_deg = float(np.degrees(sim.plan.ps_rad))
+    extra.update(
+        wrist_error_deg=error,
+        wrist_right=error <= WRIST_TOLERANCE_DEG,
+        ps_start_deg=ps_start_deg,
+        ps_plan_deg=ps_plan_deg,
+        ps_judged_deg=ps_deg,
+        ps_turn=ps_turn(ps_start_deg, ps_plan_deg, ps_deg),
+    )
     # when the hand first started closing, and started its final closure, against when the
     # user's approach reached the grasp pose
     extra.update(

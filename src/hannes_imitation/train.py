@@ -204,10 +204,14 @@ class _Run:
 
         c = self.config
         if self.frames is not None:
-            data = BatchWindows(self.frames, self.store, self.windows[part], c.obs_steps, c.horizon)
+            data = BatchWindows(
+                self.frames, self.store, self.windows[part], c.obs_steps, c.horizon, c.obs_stride
+            )
             workers, collate = 0, BatchWindows.collate
         else:
-            data = WindowDataset(self.store.path, self.windows[part], c.obs_steps, c.horizon)
+            data = WindowDataset(
+                self.store.path, self.windows[part], c.obs_steps, c.horizon, c.obs_stride
+            )
             workers, collate = c.num_workers, None
         sampler = None
         if shuffle_seed is not None:

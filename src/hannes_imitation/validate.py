@@ -83,7 +83,8 @@ def predict_episode(policy, store, episode: int, generator, device, batch_size: 
     encoders = torch.from_numpy(np.concatenate([data[k] for k in ENCODER_KEYS], 1))
     actions = np.concatenate([data[k] for k in ACTION_KEYS], 1)
     newest = np.arange(c.obs_steps - 1, length)  # the newest observation of each window
-    obs_index = newest[:, None] + np.arange(1 - c.obs_steps, 1)[None, :]
+    # older observations before the episode's start repeat its first step, as in training
+    obs_index = np.maximum(newest[:, None] - np.array(c.obs_lags)[None, :], 0)
     predicted = []
     for lo in range(0, len(newest), batch_size):
         idx = torch.from_numpy(obs_index[lo : lo + batch_size])

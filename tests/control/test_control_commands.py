@@ -10,7 +10,13 @@ import pytest
 from hannes_imitation.cli import build_parser, main
 from hannes_imitation.control.trial_store import read_trials
 from hannes_imitation.data.raw import read_raw_demo
-from hannes_imitation.evaluate import ClosingOnsets, TrialJob, run_trial, wilson_interval
+from hannes_imitation.evaluate import (
+    ClosingOnsets,
+    TrialJob,
+    ps_turn,
+    run_trial,
+    wilson_interval,
+)
 from hannes_imitation.sim.collect import run_demo
 
 
@@ -203,7 +209,23 @@ def test_the_wrist_is_judged_at_the_closure_the_hand_ends_in():
     # wavers past the threshold at 0.5 s, opens again, then closes for good at 2 s
     for time, hand in [(0.0, 0), (0.5, 7), (1.0, 3), (1.5, 4), (2.0, 6), (2.5, 30), (3.0, 90)]:
         onsets.update(time, hand, lambda: next(errors))
-    assert (onsets.first_s, onsets.final_s, onsets.final_error) == (0.5, 2.0, 8.0)
+    assert (onsets.first_s, onsets.final_s, onsets.final_wrist) == (0.5, 2.0, 8.0)
     never = ClosingOnsets(threshold=5.0)
     never.update(0.0, 2.0, lambda: 0.0)
-    assert (never.first_s, never.final_s, never.final_error) == (None, None, None)
+    assert (never.first_s, never.final_s, never.final_wrist) == (None, None, None)
+
+
+@pytest.mark.parametrize(
+    ("start", "reached", "turn"),
+    [
+        (60, 10, "on plan"),
+        (60, 50, "not turned"),
+        (60, 85, "wrong way"),
+        (60, 35, "short"),
+        (60, -40, "past"),
+        (-70, -30, "short"),
+        (-70, 5, "on plan"),
+    ],
+)
+def test_a_ps_turn_is_read_against_the_plan(start, reached, turn):
+    assert ps_turn(start, 0.0, reached) == turn

@@ -24,7 +24,7 @@ DT = CONTROL_PERIOD_S
 class CountingPolicy:
     """Chunk k holds the value 10 + k on every DoF's position, P/S 0; records its inputs."""
 
-    obs_steps, action_steps, controls_hand = 2, 4, True
+    obs_steps, obs_stride, action_steps, controls_hand = 2, 1, 4, True
 
     def __init__(self, horizon: int = 7):
         self.horizon = horizon
@@ -67,6 +67,18 @@ def test_frames_pair_with_the_nearest_encoder_reading_not_the_last_packets():
     obs = history.observation()
     np.testing.assert_allclose(obs.encoders[:, 0], [0.05, 0.10])
     assert obs.time == pytest.approx(0.10)
+
+
+def test_a_strided_history_observes_frames_stride_ticks_apart_ending_at_the_newest():
+    history = ObservationHistory(3, obs_stride=2)
+    history.add_state(0.0, np.zeros(2))
+    for k in range(6):
+        history.add_frame(Frame(0.05 * k, np.full(CAMERA.policy_shape, k, np.uint8)))
+        # (To - 1) x stride + 1 = 5 ticks of frames before the first observation
+        assert (history.observation() is None) == (k < 4)
+    obs = history.observation()
+    np.testing.assert_allclose(obs.times, [0.05, 0.15, 0.25])
+    assert [int(image[0, 0, 0]) for image in obs.images] == [1, 3, 5]
 
 
 def test_out_of_order_and_repeated_frames_are_not_kept():

@@ -14,6 +14,7 @@ from hannes_imitation.data.windows import (
     episode_identities,
     episode_windows,
     frames_in_memory,
+    observation_offsets,
     split_episodes,
     window_starts,
 )
@@ -47,6 +48,27 @@ def test_windows_at_episode_edges_repeat_the_edge_steps(tmp_path):
     expected_image = np.moveaxis(episode["image_in_hand"][6], -1, 0)
     np.testing.assert_array_equal(last["images"][1].numpy(), expected_image)
     assert (windows[:, 0] == 1).all()
+
+
+def test_strided_observations_end_at_the_newest_step_and_repeat_the_first(tmp_path):
+    """With stride 3 the older frame is 3 steps before the newest (step To-1 of the window),
+    the first step standing in before the episode; streamed and batched windows agree."""
+    store = DatasetStore(write_tiny_store(tmp_path / "s.zarr", n_episodes=2, length=10))
+    np.testing.assert_array_equal(observation_offsets(2, 3), [-2, 1])
+    np.testing.assert_array_equal(observation_offsets(3, 1), [0, 1, 2])
+    windows = episode_windows(store, [1], 2, 8, 4)
+    streamed = WindowDataset(store.path, windows, obs_steps=2, horizon=8, obs_stride=3)
+    batched = BatchWindows(
+        frames_in_memory(store), store, windows, obs_steps=2, horizon=8, obs_stride=3
+    )
+    episode, _ = tiny_episode(1, 10)
+    frames = np.moveaxis(episode["image_in_hand"], -1, 1)
+    for index, (older, newest) in [(0, (0, 0)), (3, (0, 3)), (5, (2, 5))]:
+        item = streamed[index]
+        np.testing.assert_array_equal(item["images"].numpy(), frames[[older, newest]])
+        batch = batched.__getitems__([index])
+        np.testing.assert_array_equal(batch["images"][0].numpy(), item["images"].numpy())
+        np.testing.assert_array_equal(batch["encoders"][0].numpy(), item["encoders"].numpy())
 
 
 def test_split_is_the_same_whatever_the_write_order(tmp_path):

@@ -113,6 +113,13 @@ def test_several_noisings_per_sample_share_one_encoding_of_the_observation():
         PolicyConfig(noisings_per_sample=0)
 
 
+def test_observed_steps_lag_the_newest_by_the_stride():
+    assert PolicyConfig().obs_lags == (1, 0)  # the paper: two consecutive frames
+    assert PolicyConfig(obs_steps=3, obs_stride=4, horizon=8).obs_lags == (8, 4, 0)
+    with pytest.raises(HannesError, match="obs_stride"):
+        PolicyConfig(obs_stride=0)
+
+
 def test_checkpoint_round_trip_gives_the_same_actions(tmp_path):
     policy = make_policy()
     save_policy(policy, tmp_path / "ckpt", dataset_fingerprint="abc", extra={"epoch": 3})

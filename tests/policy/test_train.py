@@ -200,14 +200,20 @@ def test_two_processes_resume_exactly_and_one_process_can_continue(store, tmp_pa
     assert math.isfinite(resumed.history[-1]["train_loss"])
 
 
-def test_options_train_bf16_random_crop_batch_norm_ddim(store, tmp_path):
+def test_options_train_bf16_random_crop_batch_norm_ddim_strided_frames(store, tmp_path):
+    from hannes_imitation.control.policies import DiffusionPolicyRunner, inference_model
+
     options = {"epochs": 1, "mixed_precision": "bf16", "crop_shape": (28, 28)}
     options |= {"vision_norm": "batch", "sampler": "ddim", "num_inference_steps": 4}
+    options |= {"obs_stride": 3}
     result = train(
         store, tmp_path / "run", PolicyConfig(**{**TINY.to_dict(), **options}), progress=False
     )
     assert math.isfinite(result.history[0]["train_loss"])
     assert math.isfinite(result.history[0]["val_action_error"])
+    # the controller keeps the frames the strided observation needs
+    runner = DiffusionPolicyRunner(inference_model(load_policy(tmp_path / "run" / BEST), "exact"))
+    assert runner.obs_stride == 3 and runner.model.cache_frames >= 4
 
 
 def test_episodes_too_short_for_a_window_are_refused_before_writing(tmp_path):

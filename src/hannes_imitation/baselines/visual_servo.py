@@ -254,6 +254,7 @@ class VisualServoPolicy:
     """The visual-servo baseline as a `Policy`: one action per 50 ms tick, wrist only."""
 
     obs_steps = 1
+    obs_stride = 1
     action_steps = 1
     controls_hand = False
 

@@ -31,11 +31,13 @@ HAND_INDEX = DOFS.index(HAND)
 
 
 class ObservationHistory:
-    """The last To frames, one per tick, and recent encoder packets to pair them with."""
+    """The frames of the last (To-1) x stride + 1 ticks, one per tick, of which an observation
+    takes To, `obs_stride` apart and ending at the newest; and recent encoder packets to pair
+    them with."""
 
-    def __init__(self, obs_steps: int):
-        self.obs_steps = obs_steps
-        self.frames: deque[Frame] = deque(maxlen=obs_steps)
+    def __init__(self, obs_steps: int, obs_stride: int = 1):
+        self.obs_steps, self.obs_stride = obs_steps, obs_stride
+        self.frames: deque[Frame] = deque(maxlen=(obs_steps - 1) * obs_stride + 1)
         self.state_times: deque[float] = deque(maxlen=STATE_HISTORY)
         self.state_values: deque[np.ndarray] = deque(maxlen=STATE_HISTORY)
         self.out_of_order = 0
@@ -64,12 +66,13 @@ class ObservationHistory:
         return True
 
     def observation(self, trigger: bool = False) -> PolicyObservation | None:
-        if len(self.frames) < self.obs_steps or not self.state_times:
+        if len(self.frames) < self.frames.maxlen or not self.state_times:
             return None
-        times = np.array([f.time for f in self.frames])
+        frames = list(self.frames)[:: self.obs_stride]
+        times = np.array([f.time for f in frames])
         nearest = nearest_indices(times, np.array(self.state_times))
         return PolicyObservation(
-            images=np.stack([f.image for f in self.frames]),
+            images=np.stack([f.image for f in frames]),
             encoders=np.stack([self.state_values[i] for i in nearest]),
             times=times,
             trigger=trigger,
@@ -226,7 +229,11 @@ class Controller:
     def _loop(self, safety: SafetyFilter, inference, result: TrialResult) -> str:
         """The ticks of one trial; without a policy (teleoperation) the hand holds unless the
         user drives it."""
-        history = ObservationHistory(self.policy.obs_steps if self.policy else 1)
+        history = (
+            ObservationHistory(self.policy.obs_steps, self.policy.obs_stride)
+            if self.policy
+            else ObservationHistory(1)
+        )
         wrist_only = self.policy is not None and not self.policy.controls_hand
         plan: Plan | None = None
         delays = [self.options.expected_latency_s]  # how long chunks took to arrive

@@ -105,6 +105,7 @@ class FaultyPolicy:
     a fixed `latency_s` the inline runner can charge."""
 
     obs_steps = 2
+    obs_stride = 1
     action_steps = 4
     controls_hand = True
 

@@ -80,6 +80,8 @@ class Policy(Protocol):
 
     #: frames per observation (To)
     obs_steps: int
+    #: control periods between observed frames (1: consecutive)
+    obs_stride: int
     #: actions executed from each chunk before replanning (Ta)
     action_steps: int
     #: False when the policy drives only the wrist and the user closes the hand

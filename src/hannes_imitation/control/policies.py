@@ -82,7 +82,9 @@ def inference_model(policy, mode: str, device: str = "cpu"):
         return policy.to(device).eval()
     from ..policy.fast import FastPolicy
 
-    return FastPolicy(policy, mode, device=device, cache_frames=8)
+    # the cache holds every frame an observation still needs, with room for a late request
+    span = policy.config.obs_lags[0] + 1
+    return FastPolicy(policy, mode, device=device, cache_frames=max(8, 2 * span))
 
 
 class DiffusionPolicyRunner:
@@ -108,6 +110,7 @@ class DiffusionPolicyRunner:
         self.seed = seed
         config = model.config
         self.obs_steps, self.action_steps = config.obs_steps, config.action_steps
+        self.obs_stride = config.obs_stride
         self.start_index = config.executed_slice.start
         self.generator = torch.Generator(device=self.device)
         self.reset()
@@ -157,6 +160,7 @@ class ReplayPolicy:
     """Replays recorded actions open loop, one per control period from the trial's start."""
 
     obs_steps = 1
+    obs_stride = 1
     action_steps = 1
     controls_hand = True
 

@@ -1,7 +1,9 @@
 """Training windows over a dataset store, and the episode-level train/validation split.
 
-A window is `horizon` consecutive steps of one episode: its first `obs_steps` give the
-observation, all of them the action chunk. As in Diffusion Policy's SequenceSampler, windows may
+A window is `horizon` consecutive steps of one episode: all of them give the action chunk, and
+its step To-1 the newest observation, with the To-1 older ones `obs_stride` steps apart before
+it (`observation_offsets`; with stride 1, the window's first To steps). As in Diffusion
+Policy's SequenceSampler, windows may
 start up to To-1 steps before the episode and end up to Ta-1 steps after it, the missing steps
 repeating the edge step, so every step of a short episode is trained on; an episode of length L
 gives L - (horizon - To - Ta + 2) windows (L - 3 at the paper's 2 / 8 / 4).
@@ -33,6 +35,13 @@ from .store import DatasetStore
 #: frames are decoded into RAM when they take at most this share of the available memory
 MEMORY_SHARE = 0.5
 DECODE_BLOCK = 4096  # steps decoded at a time (a few zarr chunks)
+
+
+def observation_offsets(obs_steps: int, obs_stride: int = 1) -> np.ndarray:
+    """The observed steps' offsets from a window's start, oldest first: the newest at To-1,
+    where the executed actions begin; the older ones reach before the window when the stride
+    is above 1 (padded with the episode's first step, like the window itself)."""
+    return obs_steps - 1 - obs_stride * np.arange(obs_steps - 1, -1, -1)
 
 
 def window_starts(length: int, obs_steps: int, horizon: int, action_steps: int) -> np.ndarray:
@@ -141,10 +150,18 @@ class WindowDataset(Dataset):
     Items: ``images`` (To, 3, H, W) uint8, ``encoders`` (To, 2) and ``actions`` (horizon, 3)
     float32 in stored units. The store is opened lazily in each worker process."""
 
-    def __init__(self, store_path: str | Path, windows: np.ndarray, obs_steps: int, horizon: int):
+    def __init__(
+        self,
+        store_path: str | Path,
+        windows: np.ndarray,
+        obs_steps: int,
+        horizon: int,
+        obs_stride: int = 1,
+    ):
         self.store_path = Path(store_path)
         self.windows = np.asarray(windows, dtype=np.int64)
-        self.obs_steps, self.horizon = obs_steps, horizon
+        self.obs_offsets = observation_offsets(obs_steps, obs_stride)
+        self.horizon = horizon
         self._store: DatasetStore | None = None
         self._lowdim: dict[str, np.ndarray] = {}
 
@@ -162,17 +179,18 @@ class WindowDataset(Dataset):
     def __len__(self) -> int:
         return len(self.windows)
 
-    def _steps(self, episode: int, start: int, length: int) -> np.ndarray:
-        """Store rows of a window; steps outside the episode repeat its edge step (padding)."""
+    def _steps(self, episode: int, start: int, offsets: np.ndarray) -> np.ndarray:
+        """Store rows of a window's steps at `offsets` from its start; steps outside the
+        episode repeat its edge step (padding)."""
         first, stop = self.store.episode_bounds(episode)
-        return first + np.clip(np.arange(start, start + length), 0, stop - first - 1)
+        return first + np.clip(start + offsets, 0, stop - first - 1)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         episode, start = (int(v) for v in self.windows[index])
-        obs_rows = self._steps(episode, start, self.obs_steps)
+        obs_rows = self._steps(episode, start, self.obs_offsets)
         lo, hi = int(obs_rows.min()), int(obs_rows.max()) + 1
         images = self.store.read(IMAGE_KEY, lo, hi)[obs_rows - lo]
-        act_rows = self._steps(episode, start, self.horizon)
+        act_rows = self._steps(episode, start, np.arange(self.horizon))
         return {
             "images": torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))),
             "encoders": torch.from_numpy(
@@ -214,14 +232,14 @@ def frames_in_memory(store: DatasetStore, max_bytes: int | None = None) -> np.nd
     return frames
 
 
-def window_rows(store: DatasetStore, windows: np.ndarray, length: int, offset: int = 0):
-    """(N, length) store rows of every window's steps offset..offset+length, edge steps
-    repeated outside the episode (the padding of `WindowDataset._steps`), all at once."""
+def window_rows(store: DatasetStore, windows: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(N, len(offsets)) store rows of every window's steps at `offsets` from its start, edge
+    steps repeated outside the episode (the padding of `WindowDataset._steps`), all at once."""
     ends = np.asarray(store.episode_ends, dtype=np.int64)
     starts = ends - store.episode_lengths.astype(np.int64)
     windows = np.asarray(windows, dtype=np.int64).reshape(-1, 2)
     episode, start = windows[:, 0], windows[:, 1]
-    steps = start[:, None] + offset + np.arange(length)[None]
+    steps = start[:, None] + np.asarray(offsets)[None]
     last = (ends - starts)[episode][:, None] - 1
     return starts[episode][:, None] + np.clip(steps, 0, last)
 
@@ -241,10 +259,12 @@ class BatchWindows(Dataset):
         windows: np.ndarray,
         obs_steps: int,
         horizon: int,
+        obs_stride: int = 1,
     ):
         self.frames = torch.from_numpy(frames)
-        self.obs_rows = torch.from_numpy(window_rows(store, windows, obs_steps))
-        self.act_rows = torch.from_numpy(window_rows(store, windows, horizon))
+        offsets = observation_offsets(obs_steps, obs_stride)
+        self.obs_rows = torch.from_numpy(window_rows(store, windows, offsets))
+        self.act_rows = torch.from_numpy(window_rows(store, windows, np.arange(horizon)))
         n = store.n_steps
 
         def columns(keys):

@@ -28,8 +28,10 @@ PREDICTION_TYPES = ("epsilon", "sample")
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    # Horizons: observe To steps, predict Tp, execute Ta starting at index To-1.
+    # Horizons: observe To steps, predict Tp, execute Ta starting at index To-1. The observed
+    # steps are `obs_stride` control periods apart (the paper: consecutive), the newest at To-1.
     obs_steps: int = 2
+    obs_stride: int = 1
     horizon: int = 8
     action_steps: int = 4
     # Vision: ResNet-18 from scratch on images of `image_shape` (H, W); stored frames of another
@@ -83,7 +85,8 @@ class PolicyConfig:
 
     def _problems(self) -> list[str]:
         p = []
-        positive = ("obs_steps", "horizon", "action_steps", "kernel_size", "n_groups")
+        positive = ("obs_steps", "obs_stride", "horizon", "action_steps", "kernel_size")
+        positive += ("n_groups",)
         positive += ("step_embed_dim", "num_train_timesteps", "num_inference_steps")
         positive += ("batch_size", "epochs")
         p += [f"{name} must be >= 1" for name in positive if getattr(self, name) < 1]
@@ -140,6 +143,11 @@ class PolicyConfig:
         if self.noisings_per_sample < 1:
             p.append("noisings_per_sample must be >= 1")
         return p
+
+    @property
+    def obs_lags(self) -> tuple[int, ...]:
+        """How many steps before the newest each observed step is, oldest first."""
+        return tuple(self.obs_stride * k for k in range(self.obs_steps - 1, -1, -1))
 
     @property
     def executed_slice(self) -> slice:

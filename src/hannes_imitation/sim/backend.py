@@ -240,6 +240,7 @@ class ExpertPolicy:
     `wrong_wrist` turns it into the wrong-wrist baseline: the same person, the opposite preset."""
 
     obs_steps = 1
+    obs_stride = 1
     action_steps = 1
     controls_hand = True
 
@@ -317,6 +318,7 @@ class NaivePolicy:
     simulated user's closing rule). How much the wrist control matters shows against it."""
 
     obs_steps = 1
+    obs_stride = 1
     action_steps = 1
     controls_hand = False
 
@@ -335,6 +337,7 @@ class RandomPolicy:
     through the safety filter, so the simulation must hold for all of them)."""
 
     obs_steps = 1
+    obs_stride = 1
     action_steps = 1
     controls_hand = True
 
