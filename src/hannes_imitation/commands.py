@@ -146,9 +146,14 @@ def _cmd_reproduce(args) -> int:
         policy=not args.baselines_only,
         latency=parse_latency(args.latency),
         inference=args.inference,
+        objects_file=args.objects_file,
     )
     if min(plan.trials, plan.seen_trials, plan.baseline_trials, plan.demos_per_object) < 1:
         raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
+    if plan.objects_file:  # a bad file is refused now, not after an hour of collection
+        from .sim.objects import load_objects_file
+
+        load_objects_file(plan.objects_file)
     run_pipeline(plan, args.out)
     print(f"wrote {write_results(args.out, args.docs, machine())}")
     return 0
@@ -180,6 +185,12 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
     reproduce.add_argument("--workers", type=int, default=2)
     reproduce.add_argument("--latency", default=None, help="none, measured or seconds")
     reproduce.add_argument("--no-visual-servo", action="store_true")
+    reproduce.add_argument(
+        "--objects-file",
+        default=None,
+        help="user objects (the JSON of `hannes sim collect`): the policy, expert and naive are "
+        "also scored on all of them",
+    )
     add_inference_arg(reproduce)
     reproduce.add_argument(
         "--baselines-only",

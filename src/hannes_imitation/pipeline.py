@@ -49,6 +49,9 @@ class Plan:
     workers: int = 2
     latency: float | str | None = None
     inference: str | None = None  # the policy's path (None: fast where its check passes)
+    # user objects nobody trained on (a `hannes sim collect --objects-file` JSON): the policy,
+    # the expert and naive are also scored on all of them, `trials` per cell
+    objects_file: str | None = None
 
 
 DEMO_PLAN = Plan(
@@ -144,6 +147,15 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
         segmenter = out / "segmenter"
         stages.run("segmenter", segmenter / "done.json", lambda: _train_segmenter(segmenter, plan))
         evaluations["visual_servo_unseen"] = (f"visual-servo:{segmenter}", plan.unseen, plan.trials)
+    on_user_objects = set()  # the evaluations of the objects of `plan.objects_file`
+    if plan.objects_file:
+        from .sim.objects import load_objects_file
+
+        user_objects = tuple(load_objects_file(plan.objects_file))
+        for policy in ((str(checkpoint),) if plan.policy else ()) + ("expert", "naive"):
+            name = "policy_user" if policy == str(checkpoint) else f"{policy}_user"
+            evaluations[name] = (policy, user_objects, plan.trials)
+            on_user_objects.add(name)
     for name, (policy, objects, trials) in evaluations.items():
         if not objects:
             continue
@@ -161,6 +173,7 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
                 inference=plan.inference,
                 videos=2,
                 record=False,
+                objects_file=plan.objects_file if n in on_user_objects else None,
             ),
         )
     return {"out": out, "timings": stages.timings}

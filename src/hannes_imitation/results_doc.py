@@ -59,7 +59,7 @@ def _object_table(out: Path, name: str, paper: dict, title: str, images: Path) -
     if report is None:
         return [f"### {title}", "", "(not run)", ""]
     cells = report["table"]["cells"]
-    head = " | ".join(f"{s} (sim / paper)" for s in SCENARIOS)
+    head = " | ".join(f"{s} (sim / paper)" if paper else s for s in SCENARIOS)
     lines = [f"### {title}", "", f"| object | {head} |", "|---" * (1 + len(SCENARIOS)) + "|"]
     for obj in report["objects"]:
         row = []
@@ -69,7 +69,8 @@ def _object_table(out: Path, name: str, paper: dict, title: str, images: Path) -
             row.append(f"{sim} / {paper[obj][j]}/10" if obj in paper else sim)
         lines.append(f"| {obj} | " + " | ".join(row) + " |")
     rates = [
-        f"{_pct(report['table']['scenarios'].get(s))} / {_paper_rate(paper, j)}"
+        _pct(report["table"]["scenarios"].get(s))
+        + (f" / {_paper_rate(paper, j)}" if paper else "")  # objects the paper never tried
         for j, s in enumerate(SCENARIOS)
     ]
     lines.append("| **rate** | " + " | ".join(rates) + " |")
@@ -92,6 +93,15 @@ def _object_table(out: Path, name: str, paper: dict, title: str, images: Path) -
         shutil.copy(heatmap, images / f"results_{name}.png")
         lines += [f"![{name}](images/results_{name}.png)", ""]
     return lines
+
+
+def _user_objects(out: Path, plan: dict, images: Path) -> list[str]:
+    """Beside Table III: the policy on user objects from `--objects-file`, where the run had
+    some (nothing otherwise); the expert's and naive's rows are in the table of every policy."""
+    if not plan.get("objects_file") or load_report(out, "policy_user") is None:
+        return []
+    title = f"User objects nobody trained on (`--objects-file {plan['objects_file']}`)"
+    return _object_table(out, "policy_user", {}, title, images)
 
 
 def _validation(out: Path, docs_images: Path) -> list[str]:
@@ -224,6 +234,9 @@ EVALUATIONS = (
     ("naive_unseen", "naive (no wrist motion)", "unseen"),
     ("wrong_wrist_seen", "wrong-wrist (opposite preset)", "seen"),
     ("wrong_wrist_unseen", "wrong-wrist (opposite preset)", "unseen"),
+    ("policy_user", "Diffusion Policy", "user objects"),
+    ("expert_user", "expert", "user objects"),
+    ("naive_user", "naive (no wrist motion)", "user objects"),
 )
 
 
@@ -340,6 +353,7 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         "",
         *_object_table(out, "policy_seen", PAPER_TABLE_II, "Seen objects (Table II)", images),
         *_object_table(out, "policy_unseen", PAPER_TABLE_III, "Unseen objects (Table III)", images),
+        *_user_objects(out, plan, images),
         "### Diffusion Policy vs visual servo, unseen objects (Table IV)",
         "",
         *_comparison(out, images),

@@ -177,6 +177,7 @@ def test_eval_and_deploy_run_a_checkpoint_end_to_end(checkpoint, tmp_path):
         (["eval", "--policy", "expert", "--trials", "0"], "--trials"),
         (["record", "--keys", "nokeys.json"], "--keys"),
         (["deploy", "--checkpoint", "missing/ckpt"], "not a checkpoint"),
+        (["reproduce", "--objects-file", "missing.json"], "cannot read objects file"),
     ],
 )
 def test_bad_input_is_exit_2_with_a_message(argv, message, tmp_path, capsys):

@@ -4,6 +4,7 @@ generated from the stage outputs."""
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import replace
 
 from hannes_imitation.pipeline import Plan, run_pipeline, summary_table
@@ -53,3 +54,14 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
     assert "| 013_apple |" in text and "/ 10/10" in text  # sim beside the paper's 10/10
     assert "not the paper preset's results" in text
     assert (tmp_path / "docs" / "images" / "results_offline_validation.png").exists()
+    # user objects nobody trained on: the policy, the expert and naive are scored on them too
+    user = tmp_path / "objects.json"
+    soap = {"name": "soap_bar", "mass": 0.1, "rgba": [0.9, 0.9, 0.8, 1.0]}
+    soap["primitives"] = [{"type": "box", "size": [0.045, 0.03, 0.015]}]
+    user.write_text(json.dumps([soap]))
+    run_pipeline(replace(TINY, objects_file=str(user)), out)
+    timings = json.loads((out / "timings.json").read_text())
+    assert {"eval policy_user", "eval expert_user", "eval naive_user"} <= set(timings)
+    text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
+    assert "User objects nobody trained on" in text
+    assert re.search(r"\| soap_bar \| [01]/1 \|", text)  # one trial, no paper column
