@@ -15,10 +15,12 @@ default), so a policy is scored on scenes it was not trained on.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
 import json
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -447,6 +449,37 @@ def write_csv(report: dict, path: Path) -> None:
             writer.writerow([obj, scenario, c["successes"], c["trials"], c["rate"], *c["ci95"]])
 
 
+def policy_label(policy: str) -> str:
+    """How a figure names the policy: a checkpoint by what it is (encoder, image size,
+    noisings, how long it trained), the others by their name."""
+    meta = Path(policy) / "policy.json"
+    if not meta.is_file():
+        return policy
+    saved = json.loads(meta.read_text())
+    config, trained = saved["config"], saved.get("extra") or {}
+    height, width = config["image_shape"]
+    label = (
+        f"Diffusion Policy, {config.get('vision_backbone', 'resnet18')} {height}x{width}, "
+        f"{config.get('noisings_per_sample', 1)} noising(s)"
+    )
+    if "epoch" in trained:
+        label += f", {trained['epoch']} epochs ({trained['metrics']['step']} steps)"
+    return label
+
+
+def machine_label() -> str:
+    """The machine a figure's numbers came from: the CPU's model name and its cores."""
+    import platform
+
+    model = platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return f"{model}, {os.cpu_count()} cores"
+
+
 def plot_heatmap(report: dict, path: Path) -> None:
     import matplotlib
 
@@ -472,7 +505,9 @@ def plot_heatmap(report: dict, path: Path) -> None:
             ax.text(j, i, f"{c['successes']}/{c['trials']}", ha="center", va="center", fontsize=8)
     ax.set_xticks(range(len(scenarios)), scenarios)
     ax.set_yticks(range(len(objects)), objects, fontsize=8)
-    ax.set_title(f"success: {report['policy']}", fontsize=9)
+    ax.set_title(
+        f"success: {policy_label(report['policy'])}\n{report.get('machine', '')}", fontsize=8
+    )
     fig.colorbar(image, ax=ax, fraction=0.05, label="success rate")
     fig.tight_layout()
     fig.savefig(path, dpi=150)
@@ -551,6 +586,7 @@ def evaluate(
         "scenarios": list(scenarios),
         "objects": list(objects),
         "trials_per_cell": trials,
+        "machine": machine_label(),
         "seed": seed,
         "latency": latency,
         "inference": chosen,

@@ -11,8 +11,6 @@ interrupted run continues where it stopped; the stage timings are recorded with 
 from __future__ import annotations
 
 import json
-import os
-import platform
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -23,7 +21,7 @@ from .control.controller import ControllerOptions
 from .control.session import raw_recorder, run_session
 from .data.merge import merge
 from .data.store import DatasetStore
-from .evaluate import evaluate, format_rate
+from .evaluate import evaluate, format_rate, machine_label
 from .policy.config import preset
 from .tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
 from .train import BEST, train
@@ -97,7 +95,7 @@ def machine() -> str:
     import torch
 
     gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-    return f"{platform.machine()}, {os.cpu_count()} CPU cores, {gpu}, torch {torch.__version__}"
+    return f"{machine_label()}, {gpu}, torch {torch.__version__}"
 
 
 def run_pipeline(plan: Plan, out: str | Path) -> dict:

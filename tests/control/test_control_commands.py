@@ -13,6 +13,7 @@ from hannes_imitation.data.raw import read_raw_demo
 from hannes_imitation.evaluate import (
     ClosingOnsets,
     TrialJob,
+    policy_label,
     ps_turn,
     run_trial,
     wilson_interval,
@@ -230,3 +231,12 @@ def test_the_wrist_is_judged_at_the_closure_the_hand_ends_in():
 )
 def test_a_ps_turn_is_read_against_the_plan(start, reached, turn):
     assert ps_turn(start, 0.0, reached) == turn
+
+
+def test_figures_name_a_checkpoint_by_what_it_is(tmp_path):
+    config = {"image_shape": [48, 64], "vision_backbone": "resnet10", "noisings_per_sample": 4}
+    extra = {"epoch": 3, "metrics": {"step": 2022}}
+    (tmp_path / "policy.json").write_text(json.dumps({"config": config, "extra": extra}))
+    label = policy_label(str(tmp_path))
+    assert label == "Diffusion Policy, resnet10 48x64, 4 noising(s), 3 epochs (2022 steps)"
+    assert policy_label("naive") == "naive"
