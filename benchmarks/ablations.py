@@ -26,7 +26,6 @@ import argparse
 import dataclasses
 import itertools
 import json
-import platform
 import shutil
 import time
 from dataclasses import dataclass
@@ -35,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from hannes_imitation.data.store import DatasetStore, building_store
-from hannes_imitation.evaluate import evaluate
+from hannes_imitation.evaluate import evaluate, machine_label
 from hannes_imitation.policy.checkpoint import load_policy, save_policy
 from hannes_imitation.policy.config import preset
 from hannes_imitation.sim.collect import run_demo
@@ -216,7 +215,7 @@ def train_variant(variant: Variant, store: Path, out: Path) -> float:
     else:
         train(store, run, config)
     spent = time.perf_counter() - started
-    timing.write_text(json.dumps({"train_s": round(spent, 1), "machine": platform.processor()}))
+    timing.write_text(json.dumps({"train_s": round(spent, 1), "machine": machine_label()}))
     return spent
 
 
@@ -343,7 +342,7 @@ def run_variant(variant: Variant, store: Path, out: Path, workers: int) -> dict:
         "config": policy.config.to_dict(),
         "offline": offline(policy, held_out_demos(out)),
         "closed_loop": closed_loop(checkpoint, folder, workers),
-        "machine": platform.processor() or platform.machine(),
+        "machine": machine_label(),
     }
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
