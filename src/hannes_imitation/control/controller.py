@@ -1,13 +1,13 @@
 """The receding-horizon controller: one loop for the simulation and the real hand.
 
 Every tick (20 Hz on the controller's clock) it reads the newest camera frame and encoder packet,
-keeps the last To frames each paired with the encoder reading nearest in time to it (not two
-consecutive encoder packets, the authors' mismatch), asks the policy for a chunk when the current
-one has run Ta actions (earlier by the expected inference time, so the next chunk arrives when
-it is needed), takes the chunk's action scheduled for now (late actions are skipped), lets the
-user's keys win, and sends the result through the safety filter. Stale sensors, a late
-inference, a failing policy, a lost link or Ctrl-C stop wrist rotation; `prosthesis.stop()` runs
-on every way out of a trial.
+keeps the last To frames (`obs_stride` ticks apart) each paired with the encoder reading nearest
+in time to it (not two consecutive encoder packets, the authors' mismatch), asks the policy for a
+chunk when the current one has run Ta actions (earlier by the expected inference time, so the
+next chunk arrives when it is needed), takes the chunk's action scheduled for now (late actions
+are skipped), lets the user's keys win, and sends the result through the safety filter. Stale
+sensors, a late inference, a failing policy, a lost link or Ctrl-C stop wrist rotation;
+`prosthesis.stop()` runs on every way out of a trial.
 """
 
 from __future__ import annotations
