@@ -155,7 +155,10 @@ def _plot_ps(traces: list[dict], name: str, path: Path) -> None:
     ax.axvline(0, color="k", lw=0.8)
     ax.set_xlabel("time from the user's arrival at the grasp pose (s)")
     ax.set_ylabel("P/S set-point - plan (degrees)")
-    ax.set_title(f"{name}: P/S in closed loop (green: lifted, red: failed; grey: within 20°)")
+    ax.set_title(
+        f"{name}: P/S in closed loop\n(green: lifted, red: failed; grey: within 20° of the plan)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
