@@ -34,9 +34,10 @@ from pathlib import Path
 import numpy as np
 
 from hannes_imitation.data.store import DatasetStore, building_store
-from hannes_imitation.evaluate import evaluate, machine_label
+from hannes_imitation.evaluate import evaluate
 from hannes_imitation.policy.checkpoint import load_policy, save_policy
 from hannes_imitation.policy.config import preset
+from hannes_imitation.provenance import machine_label
 from hannes_imitation.sim.collect import run_demo
 from hannes_imitation.tasks import SCENARIOS, SEEN_OBJECTS
 from hannes_imitation.train import BEST, LAST, STATE_FILE, train

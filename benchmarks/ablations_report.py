@@ -20,7 +20,8 @@ from hannes_imitation.device import (
     WRIST_PS_DEG_PER_S_PER_UNIT,
     WRIST_PS_RANGE_DEG,
 )
-from hannes_imitation.evaluate import PS_TURNS, format_rate, machine_label
+from hannes_imitation.evaluate import PS_TURNS, format_rate
+from hannes_imitation.provenance import caption_figure, machine_label
 
 ARRIVED_M = 0.005  # the held-out demos' arrival: the forearm within 5 mm of the grasp pose
 PS_FIGURES = ("full-store-noisings-4", "full-store-stride-4")  # variants whose P/S is drawn
@@ -142,6 +143,7 @@ def _plot_traces(traces: list[dict], name: str, path: Path, held_out: Path) -> N
     ax.set_ylabel("hand encoder (0 open, 100 closed)")
     ax.set_title(f"{name}: the hand in closed loop (green: lifted, red: failed; black: expert)")
     fig.tight_layout()
+    caption_figure(fig, machine_label())
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -160,6 +162,7 @@ def _plot_ps(traces: list[dict], name: str, path: Path) -> None:
         fontsize=10,
     )
     fig.tight_layout()
+    caption_figure(fig, machine_label())
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
@@ -175,6 +178,7 @@ def _plot_distance(results: list[dict], path: Path) -> None:
     ax.set_title("Offline hand error by distance (held-out expert replays)")
     ax.legend(fontsize=8)
     fig.tight_layout()
+    caption_figure(fig, machine_label())
     fig.savefig(path, dpi=120)
     plt.close(fig)
 

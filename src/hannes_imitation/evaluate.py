@@ -15,12 +15,10 @@ default), so a policy is scored on scenes it was not trained on.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import functools
 import json
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -38,6 +36,7 @@ from .control.policies import (
 )
 from .control.trial_store import TrialStore
 from .errors import HannesError
+from .provenance import machine_label, policy_label
 
 DEFAULT_SEED = 1000
 BUILT_IN_POLICIES = ("expert", "replay", "naive", "wrong-wrist", "random")
@@ -447,37 +446,6 @@ def write_csv(report: dict, path: Path) -> None:
         for key, c in report["table"]["cells"].items():
             obj, scenario = key.split("/")
             writer.writerow([obj, scenario, c["successes"], c["trials"], c["rate"], *c["ci95"]])
-
-
-def policy_label(policy: str) -> str:
-    """How a figure names the policy: a checkpoint by what it is (encoder, image size,
-    noisings, how long it trained), the others by their name."""
-    meta = Path(policy) / "policy.json"
-    if not meta.is_file():
-        return policy
-    saved = json.loads(meta.read_text())
-    config, trained = saved["config"], saved.get("extra") or {}
-    height, width = config["image_shape"]
-    label = (
-        f"Diffusion Policy, {config.get('vision_backbone', 'resnet18')} {height}x{width}, "
-        f"{config.get('noisings_per_sample', 1)} noising(s)"
-    )
-    if "epoch" in trained:
-        label += f", {trained['epoch']} epochs ({trained['metrics']['step']} steps)"
-    return label
-
-
-def machine_label() -> str:
-    """The machine a figure's numbers came from: the CPU's model name and its cores."""
-    import platform
-
-    model = platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    return f"{model}, {os.cpu_count()} cores"
 
 
 def plot_heatmap(report: dict, path: Path) -> None:

@@ -21,8 +21,9 @@ from .control.controller import ControllerOptions
 from .control.session import raw_recorder, run_session
 from .data.merge import merge
 from .data.store import DatasetStore
-from .evaluate import evaluate, format_rate, machine_label
+from .evaluate import evaluate, format_rate
 from .policy.config import preset
+from .provenance import machine_label
 from .tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
 from .train import BEST, train
 from .validate import format_summary, validate

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from .evaluate import format_rate
 from .pipeline import load_report
+from .provenance import caption_figure, machine_label, policy_label
 from .tasks import SCENARIOS
 
 # The paper's Tables II and III (successes out of 10 on the physical hand) and Table IV (%).
@@ -189,6 +190,10 @@ def plot_comparison(out: Path, path: Path) -> Path | None:
     ax.set_title("Unseen objects: Diffusion Policy vs visual servo (Table IV)", fontsize=9)
     ax.legend(fontsize=7, ncol=2, loc="upper center")
     fig.tight_layout()
+    policy = load_report(out, "policy_unseen")
+    if policy is not None:
+        where = policy.get("machine") or machine_label()  # older reports do not say
+        caption_figure(fig, f"{policy_label(policy['policy'])}; {where}")
     fig.savefig(path, dpi=150)
     plt.close(fig)
     return path

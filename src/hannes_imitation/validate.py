@@ -20,6 +20,7 @@ from .data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY
 from .data.store import DatasetStore
 from .device import DOFS
 from .errors import HannesError
+from .provenance import caption_figure, machine_label, policy_label
 from .tasks import SCENARIO_TITLE, SCENARIOS
 from .train import SPLIT_FILE, resolve_device
 
@@ -135,7 +136,7 @@ def error_table(results: list[EpisodeErrors]) -> list[dict]:
     return rows
 
 
-def plot_error_distributions(results: list[EpisodeErrors], path: Path) -> None:
+def plot_error_distributions(results: list[EpisodeErrors], path: Path, caption: str = "") -> None:
     """The paper's Fig. 3: per scenario a violin and a box per DoF, normalized errors."""
     import matplotlib
 
@@ -165,12 +166,13 @@ def plot_error_distributions(results: list[EpisodeErrors], path: Path) -> None:
         ax.set_xticks(range(1, len(DOFS) + 1), [d.label for d in DOFS], fontsize=8)
     axes[0].set_ylabel("Action error")
     fig.tight_layout()
+    caption_figure(fig, caption)
     for suffix in (".png", ".pdf"):
         fig.savefig(path.with_suffix(suffix), dpi=300)
     plt.close(fig)
 
 
-def plot_per_horizon(rows: list[dict], path: Path) -> None:
+def plot_per_horizon(rows: list[dict], path: Path, caption: str = "") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -188,11 +190,12 @@ def plot_per_horizon(rows: list[dict], path: Path) -> None:
     ax.set_ylabel("mean normalized |error|")
     ax.legend(fontsize=8)
     fig.tight_layout()
+    caption_figure(fig, caption)
     fig.savefig(path, dpi=150)
     plt.close(fig)
 
 
-def plot_examples(results: list[EpisodeErrors], path: Path) -> None:
+def plot_examples(results: list[EpisodeErrors], path: Path, caption: str = "") -> None:
     """Recorded references and the first executed prediction (h = 0): one episode per scenario
     first, then the next ones, up to EXAMPLE_EPISODES."""
     import matplotlib
@@ -218,6 +221,7 @@ def plot_examples(results: list[EpisodeErrors], path: Path) -> None:
         axes[-1, col].set_xlabel("step")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
+    caption_figure(fig, caption)
     fig.savefig(path, dpi=150)
     plt.close(fig)
 
@@ -290,9 +294,10 @@ def validate(
         "rows": rows,
     }
     (out / "errors.json").write_text(json.dumps(report, indent=2))
-    plot_error_distributions(results, out / "error_distributions")
-    plot_per_horizon(rows, out / "error_per_horizon.png")
-    plot_examples(results, out / "predicted_vs_recorded.png")
+    caption = f"{policy_label(str(checkpoint))}; {machine_label()}"
+    plot_error_distributions(results, out / "error_distributions", caption)
+    plot_per_horizon(rows, out / "error_per_horizon.png", caption)
+    plot_examples(results, out / "predicted_vs_recorded.png", caption)
     return report
 
 

@@ -13,11 +13,11 @@ from hannes_imitation.data.raw import read_raw_demo
 from hannes_imitation.evaluate import (
     ClosingOnsets,
     TrialJob,
-    policy_label,
     ps_turn,
     run_trial,
     wilson_interval,
 )
+from hannes_imitation.provenance import policy_label
 from hannes_imitation.sim.collect import run_demo
 
 
