@@ -13,13 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from hannes_imitation.device import (
-    CONTROL_PERIOD_S,
-    DOFS,
-    WRIST_PS,
-    WRIST_PS_DEG_PER_S_PER_UNIT,
-    WRIST_PS_RANGE_DEG,
-)
+from hannes_imitation.device import CONTROL_PERIOD_S, DOFS, WRIST_PS, wrist_ps_after
 from hannes_imitation.evaluate import PS_TURNS, format_rate
 from hannes_imitation.provenance import caption_figure, machine_label
 
@@ -46,16 +40,13 @@ def _row(result: dict, traces: list[dict], folder: Path) -> str:
         f"{100 * wrist / trials:.0f} % | {off['hand_error_open']:.1f} "
         f"({off['hand_error_open_p90']:.0f}) | {off['hand_spread_open']:.1f} | "
         f"{100 * off['early_close_steps']:.0f} % | {_copying(result)} | {_closing(traces, 20)} | "
-        f"{_closing(traces, 80)} | {off['ps_error']:.1f} | {_ps_turns(folder)} |"
+        f"{_closing(traces, 80)} | {off['ps_error']:.1f} | {_ps_turns(traces)} |"
     )
 
 
-def _ps_turns(folder: Path) -> str:
+def _ps_turns(traces: list[dict]) -> str:
     """How P/S had turned in the failed trials (`evaluate.ps_turn`), where the trials say."""
-    failed = []
-    for side in ("seen", "unseen"):
-        report = json.loads((folder / f"eval_{side}" / "results.json").read_text())
-        failed += [t["extra"].get("ps_turn") for t in report["trials"] if not t["success"]]
+    failed = [t["ps_turn"] for t in traces if not t["won"]]
     if not failed or None in failed:
         return "–"
     return " / ".join(str(failed.count(turn)) for turn in PS_TURNS)
@@ -91,6 +82,7 @@ def hand_traces(folder: Path) -> list[dict]:
                     "hand": hand,
                     "passed": passed,
                     "won": trial["success"],
+                    "ps_turn": extra.get("ps_turn"),
                     "ps_off_plan": ps_off_plan,
                 }
             )
@@ -101,15 +93,11 @@ PS_INDEX = DOFS.index(WRIST_PS)
 
 
 def _ps_setpoint(start_deg: float, velocities: np.ndarray) -> np.ndarray:
-    """The P/S set-point (degrees) after each command, integrated as the wrist's servo does:
-    P/S has no encoder, so this is how far the commands turned it."""
-    angle, low, high = start_deg, *WRIST_PS_RANGE_DEG
-    out = np.empty(len(velocities))
+    """The P/S set-point (degrees) after each command: P/S has no encoder, so this is how far
+    the commands turned it."""
+    angle, out = start_deg, np.empty(len(velocities))
     for k, velocity in enumerate(velocities):
-        angle = min(
-            max(angle + velocity * WRIST_PS_DEG_PER_S_PER_UNIT * CONTROL_PERIOD_S, low), high
-        )
-        out[k] = angle
+        angle = out[k] = wrist_ps_after(angle, float(velocity))
     return out
 
 

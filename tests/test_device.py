@@ -50,3 +50,9 @@ def test_teleop_key_map_is_the_authors():
             assert binding.dof.low <= binding.value <= binding.dof.high
         else:  # a pressed key steps a position set-point
             assert binding.dof.control is ControlType.POSITION
+
+
+def test_a_ps_command_turns_the_wrist_until_the_end_of_its_range():
+    assert device.wrist_ps_after(0.0, 30.0) == 4.5  # 90 degrees/s for one 50 ms tick
+    assert device.wrist_ps_after(10.0, -30.0, seconds=1.0) == -80.0
+    assert device.wrist_ps_after(88.0, 30.0) == device.WRIST_PS_RANGE_DEG[1]

@@ -121,6 +121,13 @@ CONTROL_RATE_HZ = 20.0
 CONTROL_PERIOD_S = 1.0 / CONTROL_RATE_HZ
 
 
+def wrist_ps_after(angle_deg: float, velocity_units: float, seconds: float = CONTROL_PERIOD_S):
+    """The P/S angle (degrees) after commanding `velocity_units` for `seconds` from
+    `angle_deg`, stopped at the joint's range: how a command turns a wrist with no encoder."""
+    low, high = WRIST_PS_RANGE_DEG
+    return min(max(angle_deg + velocity_units * WRIST_PS_DEG_PER_S_PER_UNIT * seconds, low), high)
+
+
 class ChannelOrder(str, Enum):
     BGR = "BGR"
     RGB = "RGB"

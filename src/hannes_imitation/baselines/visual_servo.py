@@ -51,6 +51,7 @@ from ..device import (
     WRIST_PS_DEG_PER_S_PER_UNIT,
     WRIST_PS_RANGE_DEG,
     wrist_fe_units,
+    wrist_ps_after,
 )
 from ..errors import HannesError
 from ..sim.env import CLOSING_UNITS, WRIST_TOLERANCE_DEG
@@ -296,9 +297,7 @@ class VisualServoPolicy:
         return "top" if float(np.mean(self.votes)) >= 0.5 else "side"
 
     def _integrate_ps(self, ps_units: float) -> None:
-        step = ps_units * WRIST_PS_DEG_PER_S_PER_UNIT * CONTROL_PERIOD_S
-        lo, hi = WRIST_PS_RANGE_DEG
-        self.ps_bounds = tuple(float(np.clip(b + step, lo, hi)) for b in self.ps_bounds)
+        self.ps_bounds = tuple(float(wrist_ps_after(b, ps_units)) for b in self.ps_bounds)
 
     def predict(self, observation: PolicyObservation) -> ActionChunk:
         c = self.config
