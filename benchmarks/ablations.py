@@ -63,6 +63,7 @@ class Variant:
     source: str | None = None  # reuse this variant's training...
     inference: str | None = None  # ...with "raw-weights" (no EMA) or "ddim"
     run: str | None = None  # a run trained elsewhere (on another store): only measured here
+    baseline: str | None = None  # a built-in policy (`hannes eval --policy`): nothing trained
 
 
 BASE_EPOCHS = 10
@@ -110,6 +111,17 @@ VARIANTS = (
         "full-store-noisings-4 observing frames 4 steps (0.2 s) apart instead of consecutive",
         ("vision_backbone=resnet10", "noisings_per_sample=4", "epochs=3", "obs_stride=4"),
         run="runs/long/stride4-n4-e3",
+    ),
+    Variant(
+        "full-store-stride-4-e10",
+        "full-store-stride-4 trained for 10 epochs: 6,740 steps",
+        ("vision_backbone=resnet10", "noisings_per_sample=4", "epochs=10", "obs_stride=4"),
+        run="runs/long/stride4-n4-e10",
+    ),
+    Variant(
+        "naive",
+        "baseline: the wrist never moves, the user closes the hand at grasp distance",
+        baseline="naive",
     ),
     Variant(
         "crop",
@@ -289,7 +301,19 @@ def encoder_sensitivity(policy, images, encoders, open_steps: np.ndarray) -> dic
     return out
 
 
-def closed_loop(checkpoint: Path, out: Path, workers: int) -> dict:
+def still_wrist_offline(demos: dict[str, np.ndarray]) -> dict:
+    """Offline errors of a wrist that never moves (P/S at 0, F/E held at its start): the
+    floor a learned wrist has to beat on the held-out replays."""
+    episodes = demos["episode"]
+    start = np.array([np.flatnonzero(episodes == e)[0] for e in episodes])
+    expert = demos["actions"]
+    return {
+        "fe_error": float(np.abs(expert[:, 1] - demos["encoders"][start, 1]).mean()),
+        "ps_error": float(np.abs(expert[:, 2]).mean()),
+    }
+
+
+def closed_loop(policy: str, out: Path, workers: int) -> dict:
     results = {}
     for side, objects in (("seen", EVAL_SEEN), ("unseen", EVAL_UNSEEN)):
         folder = out / f"eval_{side}"
@@ -299,7 +323,7 @@ def closed_loop(checkpoint: Path, out: Path, workers: int) -> dict:
             if folder.exists():  # an interrupted evaluation: start it again
                 shutil.rmtree(folder)
             report = evaluate(
-                str(checkpoint),
+                policy,
                 SCENARIOS,
                 objects,
                 1,
@@ -332,19 +356,19 @@ def run_variant(variant: Variant, store: Path, out: Path, workers: int) -> dict:
     if result_path.exists():
         return json.loads(result_path.read_text())
     folder.mkdir(parents=True, exist_ok=True)
-    train_s = None
-    if variant.source is None:
-        train_s = train_variant(variant, store, out)
-    checkpoint = checkpoint_of(variant, out)
-    policy = load_policy(checkpoint)
-    result = {
-        "variant": dataclasses.asdict(variant),
-        "train_s": train_s,
-        "config": policy.config.to_dict(),
-        "offline": offline(policy, held_out_demos(out)),
-        "closed_loop": closed_loop(checkpoint, folder, workers),
-        "machine": machine_label(),
-    }
+    result = {"variant": dataclasses.asdict(variant), "train_s": None, "config": None}
+    if variant.baseline is not None:
+        result["offline"] = still_wrist_offline(held_out_demos(out))
+        result["closed_loop"] = closed_loop(variant.baseline, folder, workers)
+    else:
+        if variant.source is None:
+            result["train_s"] = train_variant(variant, store, out)
+        checkpoint = checkpoint_of(variant, out)
+        policy = load_policy(checkpoint)
+        result["config"] = policy.config.to_dict()
+        result["offline"] = offline(policy, held_out_demos(out))
+        result["closed_loop"] = closed_loop(str(checkpoint), folder, workers)
+    result["machine"] = machine_label()
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     tmp.replace(result_path)
@@ -373,8 +397,8 @@ def main() -> int:
         loop = result["closed_loop"]
         print(
             f"[{variant.name}] seen {loop['seen']['won']}/{loop['seen']['trials']}, unseen "
-            f"{loop['unseen']['won']}/{loop['unseen']['trials']}, hand error where open "
-            f"{result['offline']['hand_error_open']:.1f}",
+            f"{loop['unseen']['won']}/{loop['unseen']['trials']}, offline P/S error "
+            f"{result['offline']['ps_error']:.1f}",
             flush=True,
         )
     return 0
