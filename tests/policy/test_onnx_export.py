@@ -86,6 +86,24 @@ def test_the_onnx_runner_caches_frames_and_checks_their_shape(exported):
         runner.encode(torch.zeros((1, 3, 48, 64), dtype=torch.uint8))
 
 
+def test_the_controller_runs_the_onnx_runner_as_it_runs_the_eager_policy(exported):
+    """`DiffusionPolicyRunner` over an export: the eager policy's chunk from the same seed."""
+    import numpy as np
+
+    from hannes_imitation.control.interfaces import PolicyObservation
+    from hannes_imitation.control.policies import DiffusionPolicyRunner
+
+    policy, root = exported
+    images, encoders = observation(1)
+    frames = images[0].permute(0, 2, 3, 1).numpy()
+    seen = PolicyObservation(frames, encoders[0].numpy(), np.array([0.0, 0.05]))
+    onnx = DiffusionPolicyRunner(OnnxPolicy(root / "onnx", threads=1), seed=4)
+    eager = DiffusionPolicyRunner(policy, seed=4)
+    assert onnx.inference == "onnx" and eager.inference == "eager"
+    gap = np.abs(onnx.predict(seen).actions - eager.predict(seen).actions).max()
+    assert gap <= 1e-3 * 100  # units of the hand's 0..100: the exact path's 1e-4 of range
+
+
 def test_fast_policy_runs_its_loop_on_onnx_runtime_from_the_cached_graph(exported, monkeypatch):
     policy, root = exported
     monkeypatch.setenv("HANNES_IMITATION_CACHE", str(root / "cache"))  # filled by the export

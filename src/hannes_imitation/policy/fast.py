@@ -90,12 +90,13 @@ def as_encoders(encoders) -> torch.Tensor:
 class FeatureCachingPolicy:
     """What every fast runner shares: input shapes, the per-frame feature cache, the noise.
 
-    Subclasses give `config`, `plan`, `device`, `encode(frames)` and
+    Subclasses give `config`, `plan`, `device`, `mode`, `encode(frames)` and
     `_actions(features, encoders, noise)` (device units)."""
 
     config: PolicyConfig
     plan: SamplerPlan
     device: torch.device
+    mode: str  # the inference path's name, as the controller's trials record it
 
     def __init__(self, cache_frames: int):
         if cache_frames < 1:

@@ -122,7 +122,10 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, fmt: str = "onnx"
 
 class OnnxPolicy(FeatureCachingPolicy):
     """Runs an export folder on ONNX Runtime's CPU provider; the API is `FastPolicy`'s
-    (`predict`, `observe`, `features`, `draw_noise`), the actions are PyTorch's."""
+    (`predict`, `observe`, `features`, `draw_noise`), the actions are PyTorch's. It drives the
+    controller like a `FastPolicy` (`DiffusionPolicyRunner`), whose trials record `mode`."""
+
+    mode = "onnx"
 
     def __init__(self, folder: str | Path, threads: int | None = None, cache_frames: int = 16):
         super().__init__(cache_frames)
