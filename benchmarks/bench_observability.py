@@ -3,10 +3,15 @@
 The scripted expert closes the hand when the palm reaches the object; a policy has to see that
 from palm frames alone. This collects expert approaches (policy palm frames up to the step where
 the expert starts closing, with the distance from the palm's surface, where the camera sits, to
-the nearest collision surface of the object), trains a small probe CNN for about a minute on one
-CPU core and tests it on HELD-OUT objects (the 5 unseen ones) in HELD-OUT scenes (other seeds:
-other poses, lighting, colours, paths), in all three scenarios. It also reports how many frames
-at the closing step are nearly flat (grey-level std < 10), over all 20 objects x 3 scenarios.
+the nearest collision surface of the object), trains a small probe CNN for a fixed number of
+steps on one CPU core and tests it on HELD-OUT objects (the 5 unseen ones) in HELD-OUT scenes
+(other seeds: other poses, lighting, colours, paths), in all three scenarios. It also reports
+how many frames at the closing step are nearly flat (grey-level std < 10), over all 20 objects x
+3 scenarios.
+
+The probe sees what a policy observing two frames 0.2 s apart sees (`PAIR_LAG`): the newest palm
+frame and an earlier one, so that how fast the object grows in view (looming) can tell its
+distance where its size alone cannot (the unseen objects have sizes the probe never saw).
 
     # one simulation (PYTHONPATH picks which source tree is measured):
     PYTHONPATH=src .venv/bin/python benchmarks/bench_observability.py collect \
@@ -38,8 +43,10 @@ from hannes_imitation.tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
 FLAT_STD = 10.0
 NEAR_M = 0.10
 FAR_M = 0.35  # frames farther than this are left out of the probe's data
-TRAIN_SEEDS, TEST_SEEDS = (0, 1), (100, 101)
+TRAIN_SEEDS, TEST_SEEDS = (0, 1, 2), (100, 101)
 PROBE_INPUT = (64, 48)  # the policy frame halved: enough for a probe, fast on CPU
+PAIR_LAG = 4  # control periods between the probe's two frames (0.2 s: `obs_stride=4`)
+TRAIN_STEPS = 3000  # fixed, so that the machine's load does not set the probe's training
 
 
 def palm_object_distance(sim: GraspSim) -> float:
@@ -54,7 +61,10 @@ def palm_object_distance(sim: GraspSim) -> float:
 def approach(scenario: str, object_name: str, seed: int):
     """Policy frames and palm-object distances of an expert trial up to its closing step."""
     sim = GraspSim(scenario, object_name, seed)
-    expert = ScriptedExpert.for_trial(sim, seed)
+    if hasattr(ScriptedExpert, "for_trial"):
+        expert = ScriptedExpert.for_trial(sim, seed)
+    else:  # the old simulation's source tree, measured for comparison, predates for_trial
+        expert = ScriptedExpert(sim, np.random.default_rng(seed + 1))
     observation, frames, distances = sim.observe(), [], []
     while not sim.done:
         command = expert.act(sim)
@@ -82,7 +92,7 @@ def collect(args) -> None:
                     grey = cv2.cvtColor(frames[-1], cv2.COLOR_RGB2GRAY)
                     closing_std.append((scenario, name, k, float(grey.std()), float(dist[-1])))
                     keep = dist < FAR_M
-                    data[split][0].append(frames[keep])
+                    data[split][0].append(frame_pairs(frames)[keep])
                     data[split][1].append(dist[keep])
     arrays = {
         f"{xy}_{split}": np.concatenate(data[split][i])
@@ -94,6 +104,14 @@ def collect(args) -> None:
     probe(args)
 
 
+def frame_pairs(frames: np.ndarray) -> np.ndarray:
+    """(T, 2, h, w, 3) probe-sized frames: each step's frame PAIR_LAG steps earlier (the first
+    frame where the approach is younger) and its own."""
+    small = np.stack([cv2.resize(f, PROBE_INPUT, interpolation=cv2.INTER_AREA) for f in frames])
+    earlier = np.maximum(np.arange(len(small)) - PAIR_LAG, 0)
+    return np.stack([small[earlier], small], axis=1)
+
+
 def probe(args) -> None:
     """Train and test the probe on collected frames; write the result JSON."""
     saved = np.load(args.frames)
@@ -101,13 +119,17 @@ def probe(args) -> None:
         saved[k] for k in ("x_train", "y_train", "x_test", "y_test")
     )
     closing_std = json.loads(str(saved["closing"]))
-    predicted = train_probe(x_train, y_train, x_test, args.train_seconds)
+    started = time.perf_counter()
+    predicted = train_probe(x_train, y_train, x_test, args.train_steps)
+    seconds = time.perf_counter() - started
     error = np.abs(predicted - y_test)
     near = y_test < NEAR_M
     stds = np.array([c[3] for c in closing_std])
     result = {
         "label": str(saved["label"]),
         "frames": {"train": len(y_train), "test": len(y_test)},
+        "train_steps": args.train_steps,
+        "train_seconds": round(seconds, 1),
         "probe_median_error_m_near": float(np.median(error[near])),
         "probe_median_error_m_far": float(np.median(error[~near])),
         "test_distance": y_test.tolist(),
@@ -122,7 +144,7 @@ def probe(args) -> None:
 
 
 def _probe() -> nn.Module:
-    layers, c = [], 3
+    layers, c = [], 6  # two RGB frames stacked
     for out in (16, 32, 48, 64):
         layers += [nn.Conv2d(c, out, 3, stride=2, padding=1), nn.BatchNorm2d(out), nn.ReLU()]
         c = out
@@ -131,22 +153,24 @@ def _probe() -> nn.Module:
     )
 
 
-def _tensor(frames: np.ndarray) -> torch.Tensor:
-    small = np.stack([cv2.resize(f, PROBE_INPUT, interpolation=cv2.INTER_AREA) for f in frames])
-    return torch.from_numpy(small).permute(0, 3, 1, 2).float() / 255 - 0.5
+def _tensor(pairs: np.ndarray) -> torch.Tensor:
+    """(N, 2, h, w, 3) uint8 -> (N, 6, h, w) in -0.5..0.5."""
+    n, _, h, w, _ = pairs.shape
+    x = torch.from_numpy(pairs).permute(0, 1, 4, 2, 3).reshape(n, 6, h, w)
+    return x.float() / 255 - 0.5
 
 
-def train_probe(x_train, y_train, x_test, seconds: float) -> np.ndarray:
+def train_probe(x_train, y_train, x_test, steps: int) -> np.ndarray:
     """Train on log distance (every centimetre near contact counts as much as ten far away) for
-    `seconds`, then predict the test frames' distances (m)."""
+    `steps` batches, then predict the test frames' distances (m)."""
     torch.manual_seed(0)
     torch.set_num_threads(1)
     model = _probe()
     optimiser = torch.optim.AdamW(model.parameters(), 2e-3, weight_decay=1e-4)
     x, y = _tensor(x_train), torch.from_numpy(np.log(np.clip(y_train, 0.002, None))).float()
     rng = np.random.default_rng(0)
-    t0, steps = time.perf_counter(), 0
-    while time.perf_counter() - t0 < seconds:
+    t0 = time.perf_counter()
+    for _ in range(steps):
         batch = torch.from_numpy(rng.integers(0, len(x), 64))
         images = x[batch]
         if rng.random() < 0.5:  # mirror: the distance does not depend on left and right
@@ -155,8 +179,7 @@ def train_probe(x_train, y_train, x_test, seconds: float) -> np.ndarray:
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
-        steps += 1
-    print(f"probe: {steps} steps in {seconds:.0f} s, last loss {loss.item():.3f}")
+    print(f"probe: {steps} steps in {time.perf_counter() - t0:.0f} s, last loss {loss.item():.3f}")
     model.eval()
     with torch.no_grad():
         out = torch.cat([model(chunk) for chunk in _tensor(x_test).split(256)])
@@ -190,13 +213,15 @@ def report(args) -> None:
     lines = [
         "# Observability: palm-to-object distance from palm frames",
         "",
-        "A probe CNN (4 conv layers, 64x48 input) trained for about a minute on one CPU core on",
-        "the expert's approaches to the 15 seen objects (seeds 0-1), tested on the 5 unseen",
+        f"A probe CNN (4 conv layers; input: two 64x48 palm frames {PAIR_LAG} control periods",
+        f"apart) trained for {TRAIN_STEPS} steps on one CPU core on the expert's approaches to the",
+        f"15 seen objects (seeds {TRAIN_SEEDS[0]}-{TRAIN_SEEDS[-1]}), tested on the 5 unseen",
         "objects in held-out scenes (seeds 100-101: other poses, lighting, colours, paths), all",
         "three scenarios. Distance: from the palm's surface (where the camera sits) to the nearest",
         "collision surface of the object (`mj_geomDistance`). Flat frames: grey-level std < 10 of",
         "the 96x128 policy frame at the step where the scripted expert starts closing, over all 20",
-        "objects x 3 scenarios x 2 seeds.",
+        f"objects x 3 scenarios (seeds {TRAIN_SEEDS[0]}-{TRAIN_SEEDS[-1]} of the seen, 100-101 of",
+        "the unseen objects).",
         "",
         "| simulation | probe median error, last 10 cm | 10-35 cm | flat frames at closing |"
         " closing-frame grey std (mean / lowest tenth) | test frames |",
@@ -225,7 +250,7 @@ def main() -> None:
     for command in (c, p):
         command.add_argument("--frames", required=True, help="the .npz of collected frames")
         command.add_argument("--out", required=True, help="the result JSON")
-        command.add_argument("--train-seconds", type=float, default=60.0)
+        command.add_argument("--train-steps", type=int, default=TRAIN_STEPS)
     r = sub.add_parser("report")
     r.add_argument("runs", nargs="+")
     r.add_argument("--out", default="benchmarks/results/observability.md")
