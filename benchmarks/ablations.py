@@ -132,8 +132,13 @@ VARIANTS = (
     Variant("epochs-30", "30 epochs", ("epochs=30",)),
     Variant(
         "image-96x128",
-        "the paper's image size, 96x128",
-        (f"epochs={BASE_EPOCHS}", "image_shape=[96,128]"),
+        "resnet10-noisings-4 at the paper's image size, 96x128",
+        (
+            f"epochs={BASE_EPOCHS}",
+            "vision_backbone=resnet10",
+            "noisings_per_sample=4",
+            "image_shape=[96,128]",
+        ),
     ),
     Variant(
         "obs-4",
