@@ -39,6 +39,8 @@ def policy_label(policy: str) -> str:
         f"Diffusion Policy, {config.get('vision_backbone', 'resnet18')} {height}x{width}, "
         f"{config.get('noisings_per_sample', 1)} noising(s)"
     )
+    if config.get("obs_stride", 1) != 1:  # the paper observes consecutive frames
+        label += f", frames {config['obs_stride']} steps apart"
     if "epoch" in trained:
         label += f", {trained['epoch']} epochs ({trained['metrics']['step']} steps)"
     return label

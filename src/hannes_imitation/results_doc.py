@@ -305,8 +305,10 @@ def _policy_paragraph(out: Path, plan: dict) -> list[str]:
         + (f" with {', '.join(plan['overrides'])}" if plan["overrides"] else "")
         + f"** ({config.get('image_shape')} images, "
         f"{config.get('vision_backbone', 'resnet18')}, "
-        f"{config.get('noisings_per_sample', 1)} noisings per sample, batch "
-        f"{config.get('batch_size')}, {epochs} epochs), trained on this machine's CPU. "
+        f"{config.get('noisings_per_sample', 1)} noisings per sample, "
+        f"{config.get('obs_steps')} frames {config.get('obs_stride', 1)} control period(s) "
+        f"apart, batch {config.get('batch_size')}, {epochs} epochs), trained on this "
+        "machine's CPU. "
         "These are not the paper preset's results: training the paper preset needs a GPU "
         "(about 80 hours on this 2-core CPU), and no GPU was available to this run."
     ]

@@ -239,4 +239,7 @@ def test_figures_name_a_checkpoint_by_what_it_is(tmp_path):
     (tmp_path / "policy.json").write_text(json.dumps({"config": config, "extra": extra}))
     label = policy_label(str(tmp_path))
     assert label == "Diffusion Policy, resnet10 48x64, 4 noising(s), 3 epochs (2022 steps)"
+    config["obs_stride"] = 4  # frames further apart than the paper's consecutive ones
+    (tmp_path / "policy.json").write_text(json.dumps({"config": config, "extra": extra}))
+    assert ", frames 4 steps apart, 3 epochs" in policy_label(str(tmp_path))
     assert policy_label("naive") == "naive"
