@@ -113,8 +113,8 @@ VARIANTS = (
         run="runs/long/stride4-n4-e3",
     ),
     Variant(
-        "full-store-stride-4-e10",
-        "full-store-stride-4 trained for 10 epochs: 6,740 steps",
+        "full-store-stride-4-long",
+        "full-store-stride-4 trained longer: 8 epochs of a 10-epoch schedule, 5,392 steps",
         ("vision_backbone=resnet10", "noisings_per_sample=4", "epochs=10", "obs_stride=4"),
         run="runs/long/stride4-n4-e10",
     ),
