@@ -19,6 +19,7 @@ import csv
 import functools
 import json
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -473,9 +474,8 @@ def plot_heatmap(report: dict, path: Path) -> None:
             ax.text(j, i, f"{c['successes']}/{c['trials']}", ha="center", va="center", fontsize=8)
     ax.set_xticks(range(len(scenarios)), scenarios)
     ax.set_yticks(range(len(objects)), objects, fontsize=8)
-    ax.set_title(
-        f"success: {policy_label(report['policy'])}\n{report.get('machine', '')}", fontsize=8
-    )
+    label = textwrap.fill(f"success: {policy_label(report['policy'])}", 60)  # fits the figure
+    ax.set_title(f"{label}\n{report.get('machine', '')}", fontsize=8)
     fig.colorbar(image, ax=ax, fraction=0.05, label="success rate")
     fig.tight_layout()
     fig.savefig(path, dpi=150)
