@@ -189,6 +189,12 @@ def held_out_demos(out: Path) -> dict[str, np.ndarray]:
     return dict(np.load(path))
 
 
+def episode_starts(episodes: np.ndarray) -> np.ndarray:
+    """Per step of the held-out replays, the index of its episode's first step."""
+    first = {e: np.flatnonzero(episodes == e)[0] for e in np.unique(episodes)}
+    return np.array([first[e] for e in episodes])
+
+
 def checkpoint_of(variant: Variant, out: Path) -> Path:
     """The variant's checkpoint, derived from its source's run for inference-only variants."""
     if variant.run is not None:
@@ -242,9 +248,8 @@ def offline(policy, demos: dict[str, np.ndarray]) -> dict:
     import torch
 
     lags = np.array(policy.config.obs_lags)
-    episodes = demos["episode"]
-    index = np.arange(len(episodes))
-    starts = np.array([np.flatnonzero(episodes == e)[0] for e in episodes])
+    index = np.arange(len(demos["episode"]))
+    starts = episode_starts(demos["episode"])
     # observation window of step t: the steps `obs_lags` before it, repeated at the start
     window = np.maximum(index[:, None] - lags[None], starts[:, None])
     images = torch.from_numpy(demos["images"][window]).permute(0, 1, 4, 2, 3)
@@ -309,8 +314,7 @@ def encoder_sensitivity(policy, images, encoders, open_steps: np.ndarray) -> dic
 def still_wrist_offline(demos: dict[str, np.ndarray]) -> dict:
     """Offline errors of a wrist that never moves (P/S at 0, F/E held at its start): the
     floor a learned wrist has to beat on the held-out replays."""
-    episodes = demos["episode"]
-    start = np.array([np.flatnonzero(episodes == e)[0] for e in episodes])
+    start = episode_starts(demos["episode"])
     expert = demos["actions"]
     return {
         "fe_error": float(np.abs(expert[:, 1] - demos["encoders"][start, 1]).mean()),

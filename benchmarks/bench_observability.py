@@ -210,11 +210,12 @@ def report(args) -> None:
     plot = Path(args.plot)
     plot.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(plot, dpi=110)
+    steps = "/".join(sorted({str(run["train_steps"]) for run in runs}))  # as the runs trained
     lines = [
         "# Observability: palm-to-object distance from palm frames",
         "",
         f"A probe CNN (4 conv layers; input: two 64x48 palm frames {PAIR_LAG} control periods",
-        f"apart) trained for {TRAIN_STEPS} steps on one CPU core on the expert's approaches to the",
+        f"apart) trained for {steps} steps on one CPU core on the expert's approaches to the",
         f"15 seen objects (seeds {TRAIN_SEEDS[0]}-{TRAIN_SEEDS[-1]}), tested on the 5 unseen",
         "objects in held-out scenes (seeds 100-101: other poses, lighting, colours, paths), all",
         "three scenarios. Distance: from the palm's surface (where the camera sits) to the nearest",
