@@ -114,9 +114,23 @@ VARIANTS = (
     ),
     Variant(
         "full-store-stride-4-long",
-        "full-store-stride-4 trained longer: 8 epochs of a 10-epoch schedule, 5,392 steps",
+        "full-store-stride-4 trained longer: 10 epochs, 6,740 steps",
         ("vision_backbone=resnet10", "noisings_per_sample=4", "epochs=10", "obs_stride=4"),
         run="runs/long/stride4-n4-e10",
+    ),
+    Variant(
+        "full-store-colour",
+        "full-store-stride-4 with colour jitter: brightness, contrast, saturation x(0.6-1.4), "
+        "hue +-0.5 turn, one draw per sample",
+        (
+            "vision_backbone=resnet10",
+            "noisings_per_sample=4",
+            "epochs=3",
+            "obs_stride=4",
+            "colour_jitter=0.4",
+            "hue_jitter=0.5",
+        ),
+        run="runs/long/colour-stride4-n4-e3",
     ),
     Variant(
         "naive",

@@ -41,6 +41,10 @@ class PolicyConfig:
     image_norm: str = "imagenet"
     crop_shape: tuple[int, int] | None = None
     vision_backbone: str = "resnet18"
+    # Colour jitter in training (none in the paper): brightness, contrast and saturation factors
+    # in 1 +- `colour_jitter`, hue turned by up to +-`hue_jitter` of a turn, one draw per sample.
+    colour_jitter: float = 0.0
+    hue_jitter: float = 0.0
     # False: the encoder readings are masked out of the observation (the policy sees images
     # alone), the ablation that tests for causal confusion from the hand's own encoder.
     encoder_inputs: bool = True
@@ -115,6 +119,8 @@ class PolicyConfig:
             self.crop_shape[0] > self.image_shape[0] or self.crop_shape[1] > self.image_shape[1]
         ):
             p.append(f"crop_shape {self.crop_shape} must fit in image_shape {self.image_shape}")
+        if not (0.0 <= self.colour_jitter <= 1.0 and 0.0 <= self.hue_jitter <= 0.5):
+            p.append("colour_jitter must be in [0, 1] and hue_jitter in [0, 0.5] (of a turn)")
         if self.num_inference_steps > self.num_train_timesteps:
             p.append("num_inference_steps must not exceed num_train_timesteps")
         if self.sampler == "ddpm" and self.num_inference_steps != self.num_train_timesteps:

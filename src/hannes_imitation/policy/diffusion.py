@@ -16,6 +16,7 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
 from ..device import DOFS, ENCODED_DOFS
+from .augment import ColourJitter
 from .config import PolicyConfig
 from .normalizer import PolicyNormalizer
 from .unet import ConditionalUnet1D
@@ -57,6 +58,7 @@ class DiffusionPolicy(nn.Module):
             config.image_norm,
             config.vision_backbone,
         )
+        self.colour_jitter = ColourJitter(config.colour_jitter, config.hue_jitter)
         self.obs_feature_dim = FEATURE_DIM + len(ENCODED_DOFS)
         self.unet = ConditionalUnet1D(
             input_dim=len(DOFS),
@@ -88,7 +90,11 @@ class DiffusionPolicy(nn.Module):
 
     def loss(self, images: torch.Tensor, encoders: torch.Tensor, actions: torch.Tensor):
         """Mean squared error of the denoiser's target over the whole (horizon, 3) chunk, for
-        `noisings_per_sample` noisings of each chunk under one encoding of its observation."""
+        `noisings_per_sample` noisings of each chunk under one encoding of its observation.
+        In training mode the images are colour-jittered first, when the config asks for it."""
+        if self.colour_jitter.active:
+            x = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
+            images = self.colour_jitter(x)
         cond = self.global_condition(images, encoders)
         clean = self.normalizer.action.normalize(actions.float())
         if self.config.noisings_per_sample > 1:
