@@ -1,0 +1,123 @@
+"""How the learned policy fails, per object: when the hand closed against the user's arrival,
+and how the wrist's P/S turned, from `hannes eval` results (no trial store needed).
+
+Each trial is sorted by what ended it: lifted; the hand closed more than 0.5 s before the user's
+approach reached the grasp pose (early); it closed around or after arrival and still failed
+(split by whether P/S had turned as planned); or it never closed. The figure places every
+trial's first closing time relative to the arrival, per object, green where it lifted.
+
+    .venv/bin/python benchmarks/failure_modes.py --out docs/images/failure_modes.png \\
+        seen=runs/reproduce-v4/policy_seen unseen=runs/reproduce-v4/policy_unseen \\
+        user=runs/reproduce-v4/policy_user [--table docs/failure_modes.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+EARLY_S = 0.5  # closed this long before the arrival: the grasp cannot have been planned
+NEVER_X = 6.0  # where the figure puts trials whose hand never closed (s after arrival)
+
+
+def outcome(trial: dict) -> str:
+    extra = trial["extra"]
+    if trial["success"]:
+        return "lifted"
+    if trial["sim_invalid"]:
+        return "sim_invalid"
+    if extra["close_started_s"] is None:
+        return "never closed"
+    if extra["close_started_s"] < extra["arrival_s"] - EARLY_S:
+        return "closed early"
+    return "on time, P/S on plan" if extra["ps_turn"] == "on plan" else "on time, P/S off plan"
+
+
+def closing_offset(trial: dict) -> float:
+    extra = trial["extra"]
+    if extra["close_started_s"] is None:
+        return NEVER_X
+    return extra["close_started_s"] - extra["arrival_s"]
+
+
+def load(groups: list[str]) -> list[tuple[str, str, list[dict]]]:
+    """(group, object, trials) in the order the evaluations list their objects."""
+    rows = []
+    for spec in groups:
+        group, _, folder = spec.partition("=")
+        trials = json.loads((Path(folder) / "results.json").read_text())["trials"]
+        names = list(dict.fromkeys(t["object_name"] for t in trials))
+        rows += [(group, n, [t for t in trials if t["object_name"] == n]) for n in names]
+    return rows
+
+
+KINDS = ("lifted", "closed early", "never closed", "on time, P/S on plan")
+KINDS += ("on time, P/S off plan", "sim_invalid")
+
+
+def table(rows, source: str) -> str:
+    lines = [
+        f"Trials of {source} by what ended them; *early*: the hand started closing more than "
+        f"{EARLY_S} s before the user's approach reached the grasp pose.",
+        "",
+        "| group | object | trials | " + " | ".join(KINDS) + " | median closing - arrival (s) |",
+        "|---" * (len(KINDS) + 4) + "|",
+    ]
+    for group, name, trials in rows:
+        counts = Counter(outcome(t) for t in trials)
+        closed = [closing_offset(t) for t in trials if t["extra"]["close_started_s"] is not None]
+        median = f"{np.median(closed):+.1f}" if closed else "-"
+        cells = " | ".join(str(counts.get(k, 0)) for k in KINDS)
+        lines.append(f"| {group} | {name} | {len(trials)} | {cells} | {median} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(rows, out: Path, title: str) -> None:
+    fig, ax = plt.subplots(figsize=(8, 0.28 * len(rows) + 1.4))
+    rng = np.random.default_rng(0)
+    labels = []
+    for y, (group, name, trials) in enumerate(rows):
+        labels.append(f"{name} ({group})")
+        for t in trials:
+            x = closing_offset(t)
+            colour = "tab:green" if t["success"] else "tab:red"
+            ax.scatter(x, y + rng.uniform(-0.25, 0.25), s=12, color=colour, alpha=0.7)
+    ax.axvline(0, color="black", lw=0.8)
+    ax.axvline(-EARLY_S, color="grey", lw=0.8, ls="--")
+    ax.set_yticks(range(len(rows)), labels, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlim(-4, NEVER_X + 0.5)
+    ax.set_xticks([*range(-4, 6), NEVER_X], [*map(str, range(-4, 6)), "never"])
+    ax.set_xlabel("hand started closing, s from the user's arrival at the grasp pose")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("groups", nargs="+", help="GROUP=EVAL_FOLDER (a results.json inside)")
+    parser.add_argument("--out", type=Path, required=True, help="the figure (PNG)")
+    parser.add_argument("--table", type=Path, help="also write the table here (Markdown)")
+    parser.add_argument("--title", default="Diffusion Policy: when the hand started closing")
+    args = parser.parse_args()
+    rows = load(args.groups)
+    figure(rows, args.out, args.title + "\n(green: lifted, red: failed; dashed: 0.5 s early)")
+    text = table(rows, ", ".join(g.partition("=")[2] for g in args.groups))
+    if args.table:
+        args.table.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
