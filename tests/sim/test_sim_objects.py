@@ -393,3 +393,33 @@ def test_objects_file_with_a_broken_mesh(tmp_path):
 def test_unreadable_objects_file(tmp_path):
     with pytest.raises(HannesError, match=r"cannot read objects file .*missing\.json"):
         load_objects_file(tmp_path / "missing.json")
+
+
+def test_random_objects_load_compile_and_stay_in_the_graspable_range(tmp_path):
+    from hannes_imitation.sim.random_objects import HALF_SIZES, MASS, write_random_objects
+
+    path = write_random_objects(12, seed=5, out=tmp_path / "shapes.json")
+    assert path.read_text() == write_random_objects(12, 5, tmp_path / "again.json").read_text()
+    loaded = load_objects_file(path)
+    assert len(loaded) == 12 and len({o.primitives[0].type for o in loaded.values()}) > 1
+    for obj in loaded.values():
+        (prim,) = obj.primitives
+        for value, (lo, hi) in zip(prim.size, HALF_SIZES[prim.type], strict=False):
+            assert lo <= value <= hi
+        assert MASS[0] <= obj.mass <= MASS[1]
+        model, _ = world(obj, floor=False)
+        assert model.body_mass[model.body("obj").id] == pytest.approx(obj.mass)
+        assert model.body_inertia[model.body("obj").id].min() > 5e-6  # as the catalogue
+    assert min(h for o in loaded.values() for h in o.half_extents()) > 0.01
+
+
+def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path, capsys):
+    from hannes_imitation.cli import main
+
+    out = tmp_path / "shapes.json"
+    assert main(["sim", "random-objects", "--count", "3", "--out", str(out)]) == 0
+    assert len(load_objects_file(out)) == 3
+    assert "hannes sim collect --objects-file" in capsys.readouterr().out
+    assert main(["sim", "random-objects", "--count", "0", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+    assert len(load_objects_file(out)) == 3  # the earlier file is kept

@@ -1,4 +1,4 @@
-"""The `hannes sim` commands: collect demonstrations, render a trial."""
+"""The `hannes sim` commands: collect demonstrations, render a trial, make random objects."""
 
 from __future__ import annotations
 
@@ -46,6 +46,19 @@ def _cmd_render(args) -> int:
         raise HannesError(f"--object names one object, got {args.object!r}")
     (object_name,) = selected
     print(render_trial(scenario, object_name, args.seed, args.out, extra))
+    return 0
+
+
+def _cmd_random_objects(args) -> int:
+    from .objects import load_objects_file  # mujoco
+    from .random_objects import write_random_objects
+
+    if args.count < 1:
+        raise HannesError(f"--count must be >= 1, got {args.count}")
+    out = write_random_objects(args.count, args.seed, args.out)
+    names = ",".join(load_objects_file(out))  # checks every object as collect will load it
+    print(f"{args.count} random objects -> {out}")
+    print(f"collect them: hannes sim collect --objects-file {out} --objects {names} --out STORE")
     return 0
 
 
@@ -99,3 +112,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="your own objects; --object may name one of them",
     )
     render.set_defaults(func=_cmd_render)
+
+    shapes = sub.add_parser(
+        "random-objects", help="random graspable shapes as an objects file, to train on"
+    )
+    shapes.add_argument("--count", type=int, default=30)
+    shapes.add_argument("--seed", type=int, default=0)
+    shapes.add_argument("--out", required=True, help="the objects file (JSON) to write")
+    shapes.set_defaults(func=_cmd_random_objects)

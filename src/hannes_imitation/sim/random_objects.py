@@ -1,0 +1,74 @@
+"""Random graspable objects in the objects-file format, for training on more shapes than the
+paper's 15.
+
+Why: the learned policy closes on the views of the objects it was trained on and not on new
+shapes (docs/ablations.md, findings 10-13); the standard remedy with few real objects is shape
+randomization in simulation. Each object is one primitive (box, cylinder, sphere or capsule,
+cylinders and capsules sometimes lying), sized within the range of the YCB objects the hand
+grasps, of a random colour and a density of common household goods. `hannes sim collect
+--objects-file` collects expert demonstrations on them like on any user object.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+# half-sizes (m) per primitive, drawn uniformly: the span of the YCB objects the hand grasps
+HALF_SIZES = {
+    "box": ((0.015, 0.05), (0.012, 0.04), (0.015, 0.09)),
+    "cylinder": ((0.02, 0.045), (0.02, 0.1)),
+    "sphere": ((0.025, 0.05),),
+    "capsule": ((0.015, 0.03), (0.03, 0.08)),
+}
+LYING_SHARE = 0.3  # cylinders and capsules lying on their side
+LYING_QUAT = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)  # 90 degrees about x
+DENSITY = (250.0, 700.0)  # kg/m^3
+MASS = (0.05, 0.9)  # kg, within what the hand lifts
+
+
+def _volume(kind: str, size: list[float]) -> float:
+    if kind == "box":
+        return 8 * size[0] * size[1] * size[2]
+    if kind == "cylinder":
+        return math.pi * size[0] ** 2 * 2 * size[1]
+    if kind == "sphere":
+        return 4 / 3 * math.pi * size[0] ** 3
+    return math.pi * size[0] ** 2 * 2 * size[1] + 4 / 3 * math.pi * size[0] ** 3  # capsule
+
+
+def random_object(rng: np.random.Generator, name: str) -> dict:
+    kind = str(rng.choice(list(HALF_SIZES)))
+    size = [round(float(rng.uniform(lo, hi)), 4) for lo, hi in HALF_SIZES[kind]]
+    primitive = {"type": kind, "size": size}
+    if kind in ("cylinder", "capsule") and rng.random() < LYING_SHARE:
+        primitive["quat"] = list(LYING_QUAT)
+    hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
+    rgb = colorsys.hsv_to_rgb(hue, saturation, value)
+    mass = float(np.clip(rng.uniform(*DENSITY) * _volume(kind, size), *MASS))
+    return {
+        "name": name,
+        "description": f"random {kind}",
+        "mass": round(mass, 3),
+        "rgba": [round(c, 3) for c in rgb] + [1.0],
+        "primitives": [primitive],
+    }
+
+
+def random_objects(count: int, seed: int) -> list[dict]:
+    rng = np.random.default_rng(seed)
+    return [random_object(rng, f"random_{seed}_{i:03d}") for i in range(count)]
+
+
+def write_random_objects(count: int, seed: int, out: str | Path) -> Path:
+    """Write `count` random objects to `out` (atomically) and return its path."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text(json.dumps(random_objects(count, seed), indent=2) + "\n")
+    tmp.replace(out)
+    return out
