@@ -1,5 +1,5 @@
-"""The `hannes dataset` commands: inspect, validate, merge, draw, synthesize, report, export and
-import dataset stores."""
+"""The `hannes dataset` commands: inspect, validate, merge, concatenate, draw, synthesize,
+report, export and import dataset stores."""
 
 from __future__ import annotations
 
@@ -95,6 +95,14 @@ def _cmd_export(args) -> int:
     return 0
 
 
+def _cmd_concat(args) -> int:
+    from .concat import concat_stores
+
+    n = concat_stores(args.stores, args.out, overwrite=args.overwrite, progress=not args.quiet)
+    print(f"{n} episodes from {len(args.stores)} stores -> {args.out}")
+    return 0
+
+
 def _cmd_import(args) -> int:
     from .lerobot_import import import_lerobot  # cv2
 
@@ -158,6 +166,13 @@ def register(commands: argparse._SubParsersAction) -> None:
 
     _register_lerobot(sub)
     _register_report(sub)
+
+    p = sub.add_parser("concat", help="one store from several, episodes and labels in order")
+    p.add_argument("stores", nargs="+", help="the stores to join, in order")
+    p.add_argument("--out", required=True, help="dataset store to create")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_concat)
 
 
 def _register_lerobot(sub) -> None:
