@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import textwrap
 from collections import Counter
 from pathlib import Path
 
@@ -97,7 +98,7 @@ def figure(rows, out: Path, title: str) -> None:
     ax.set_xlim(-4, NEVER_X + 0.5)
     ax.set_xticks([*range(-4, 6), NEVER_X], [*map(str, range(-4, 6)), "never"])
     ax.set_xlabel("hand started closing, s from the user's arrival at the grasp pose")
-    ax.set_title(title, fontsize=9)
+    ax.set_title("\n".join(textwrap.fill(line, 90) for line in title.splitlines()), fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
