@@ -10,6 +10,7 @@ from tqdm import tqdm
 
 from ..errors import HannesError
 from ..tasks import SCENARIOS, SEEN_OBJECTS, STORED_SCENARIO
+from .concat import concat_stores
 from .info import format_info, store_info
 from .lerobot import CODECS, DEFAULT_CODEC
 from .lerobot_export import export_lerobot
@@ -96,8 +97,6 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_concat(args) -> int:
-    from .concat import concat_stores
-
     n = concat_stores(args.stores, args.out, overwrite=args.overwrite, progress=not args.quiet)
     print(f"{n} episodes from {len(args.stores)} stores -> {args.out}")
     return 0
