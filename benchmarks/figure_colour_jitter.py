@@ -21,11 +21,12 @@ import numpy as np
 import torch
 
 from hannes_imitation.data.store import DatasetStore
+from hannes_imitation.device import CONTROL_PERIOD_S
 from hannes_imitation.policy.augment import ColourJitter
 
 OBJECTS = ("004_sugar_box", "013_apple", "017_orange", "019_pitcher_base", "035_power_drill")
 DRAWS = 5
-STEPS_BEFORE_CLOSING = 20  # 1 s at 20 Hz
+STEPS_BEFORE_CLOSING = round(1.0 / CONTROL_PERIOD_S)  # 1 s
 CLOSING_UNITS = 5.0  # the expert's hand command past this: closing has started
 
 

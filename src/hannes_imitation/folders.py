@@ -19,6 +19,15 @@ def staging_path(path: Path, what: str) -> Path:
     return staging
 
 
+def write_text_atomically(path: str | Path, text: str) -> None:
+    """Write a text file whole or not at all: into a hidden sibling, then renamed over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
 def replace_with(staging: Path, path: Path) -> None:
     """Rename `staging` to `path`. What stood at `path` (a folder or a file) is renamed aside
     first and deleted after, so readers see the old one or the new one, whole."""

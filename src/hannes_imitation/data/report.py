@@ -18,8 +18,6 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
-import shutil
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,6 +27,7 @@ from tqdm import tqdm
 
 from ..device import CONTROL_RATE_HZ, DOFS, ENCODED_DOFS
 from ..errors import HannesError
+from ..folders import write_text_atomically
 from ..tasks import SCENARIO_TITLE, SCENARIOS
 from .schema import ENCODER_KEYS, IMAGE_KEY
 from .store import DatasetStore
@@ -356,7 +355,7 @@ def build_report(
     page = _page(store, episodes, cards, shown, colours)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    _write_atomic(out / REPORT_FILE, page)
+    write_text_atomically(out / REPORT_FILE, page)
     data = {
         "store": str(store.path),
         "episodes": [
@@ -373,17 +372,11 @@ def build_report(
             "short_median_fraction": SHORT_MEDIAN_FRACTION,
         },
     }
-    _write_atomic(out / DATA_FILE, json.dumps(data, indent=2))
+    write_text_atomically(out / DATA_FILE, json.dumps(data, indent=2))
     n_flags = sum(len(s.flags) for s in episodes)
     return Report(
         out / REPORT_FILE, len(episodes), shown, n_flags, sum(1 for s in episodes if s.flags)
     )
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    shutil.move(str(tmp), str(path))
 
 
 def _card(summary: EpisodeSummary, arrays, encoder_ranges, colours, frames: int) -> str:

@@ -20,7 +20,7 @@ from .augment import ColourJitter
 from .config import PolicyConfig
 from .normalizer import PolicyNormalizer
 from .unet import ConditionalUnet1D
-from .vision import FEATURE_DIM, ImageEncoder
+from .vision import FEATURE_DIM, ImageEncoder, unit_float
 
 
 @dataclass(frozen=True)
@@ -93,8 +93,7 @@ class DiffusionPolicy(nn.Module):
         `noisings_per_sample` noisings of each chunk under one encoding of its observation.
         In training mode the images are colour-jittered first, when the config asks for it."""
         if self.colour_jitter.active:
-            x = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
-            images = self.colour_jitter(x)
+            images = self.colour_jitter(unit_float(images))
         cond = self.global_condition(images, encoders)
         clean = self.normalizer.action.normalize(actions.float())
         if self.config.noisings_per_sample > 1:

@@ -24,6 +24,11 @@ FEATURE_DIM = 512
 BLOCKS_PER_STAGE = {"resnet18": [2, 2, 2, 2], "resnet10": [1, 1, 1, 1]}
 
 
+def unit_float(images: torch.Tensor) -> torch.Tensor:
+    """uint8 images to floats in [0, 1]; float images (already in [0, 1]) as float32."""
+    return images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
+
+
 def _group_norm_like(bn: nn.BatchNorm2d) -> nn.GroupNorm:
     """diffusion_policy's replacement: 16 channels per group."""
     return nn.GroupNorm(num_groups=bn.num_features // 16, num_channels=bn.num_features)
@@ -61,7 +66,7 @@ class ImageEncoder(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), False)
 
     def preprocess(self, images: torch.Tensor) -> torch.Tensor:
-        x = images.float() / 255.0 if images.dtype == torch.uint8 else images.float()
+        x = unit_float(images)
         if tuple(x.shape[-2:]) != self.image_shape:
             x = F.interpolate(x, size=self.image_shape, mode="area")
         if self.crop_shape:

@@ -7,7 +7,6 @@ import json
 
 from ..errors import HannesError
 from ..tasks import parse_scenarios
-from .random_objects import write_random_objects
 
 
 def _cmd_collect(args) -> int:
@@ -52,6 +51,7 @@ def _cmd_render(args) -> int:
 
 def _cmd_random_objects(args) -> int:
     from .objects import load_objects_file  # mujoco
+    from .random_objects import write_random_objects
 
     if args.count < 1:
         raise HannesError(f"--count must be >= 1, got {args.count}")

@@ -18,6 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..folders import write_text_atomically
+from .objects import Primitive
+
 # half-sizes (m) per primitive, drawn uniformly: the span of the YCB objects the hand grasps
 HALF_SIZES = {
     "box": ((0.015, 0.05), (0.012, 0.04), (0.015, 0.09)),
@@ -31,16 +34,6 @@ DENSITY = (250.0, 700.0)  # kg/m^3
 MASS = (0.05, 0.9)  # kg, within what the hand lifts
 
 
-def _volume(kind: str, size: list[float]) -> float:
-    if kind == "box":
-        return 8 * size[0] * size[1] * size[2]
-    if kind == "cylinder":
-        return math.pi * size[0] ** 2 * 2 * size[1]
-    if kind == "sphere":
-        return 4 / 3 * math.pi * size[0] ** 3
-    return math.pi * size[0] ** 2 * 2 * size[1] + 4 / 3 * math.pi * size[0] ** 3  # capsule
-
-
 def random_object(rng: np.random.Generator, name: str) -> dict:
     kind = str(rng.choice(list(HALF_SIZES)))
     size = [round(float(rng.uniform(lo, hi)), 4) for lo, hi in HALF_SIZES[kind]]
@@ -49,7 +42,8 @@ def random_object(rng: np.random.Generator, name: str) -> dict:
         primitive["quat"] = list(LYING_QUAT)
     hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
     rgb = colorsys.hsv_to_rgb(hue, saturation, value)
-    mass = float(np.clip(rng.uniform(*DENSITY) * _volume(kind, size), *MASS))
+    volume = Primitive(kind, tuple(size)).volume()
+    mass = float(np.clip(rng.uniform(*DENSITY) * volume, *MASS))
     return {
         "name": name,
         "description": f"random {kind}",
@@ -67,8 +61,5 @@ def random_objects(count: int, seed: int) -> list[dict]:
 def write_random_objects(count: int, seed: int, out: str | Path) -> Path:
     """Write `count` random objects to `out` (atomically) and return its path."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(random_objects(count, seed), indent=2) + "\n")
-    tmp.replace(out)
+    write_text_atomically(out, json.dumps(random_objects(count, seed), indent=2) + "\n")
     return out
