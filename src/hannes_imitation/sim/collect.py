@@ -6,7 +6,9 @@ pairing: the reference at the same step as the newest observation). A demo ends 
 after the grasp succeeded, or at the 10 s limit. Episode seeds depend only on (base seed,
 scenario, object, index), so any selection of the design reproduces the same demos. Workers run
 trials in parallel; the main process appends finished demos to the store in design order; the
-store appears at its path only when the collection is complete.
+store appears at its path only when the collection is complete. With `perturb` > 0 that share
+of the demos disturbs the wrist for a moment while recording the expert's correction
+(`perturbation.py`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from ..tasks import STORED_SCENARIO
 from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
 from .objects import ObjectSpec, load_objects_file
+from .perturbation import WristPerturbation
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
 
@@ -50,9 +53,10 @@ class Demo:
     actions: np.ndarray  # (T, 3)
     raw_frames: list[np.ndarray] | None = None
     distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
+    perturbation: WristPerturbation | None = None
 
     def label(self) -> dict:
-        return {
+        label = {
             "scenario": STORED_SCENARIO[self.scenario],
             "object": self.object_name,
             "seed": self.seed,
@@ -60,6 +64,9 @@ class Demo:
             "success": self.success,
             "source": "sim",
         }
+        if self.perturbation is not None:
+            label["wrist_perturbation"] = self.perturbation.label()
+        return label
 
     def episode(self) -> dict[str, np.ndarray]:
         episode = {"image_in_hand": self.images}
@@ -81,11 +88,20 @@ def run_demo(
     base_seed: int = 0,
     raw: bool = False,
     objects_file: str | None = None,
+    perturb: float = 0.0,
 ) -> Demo:
-    """One expert demonstration, recorded at the control rate."""
+    """One expert demonstration, recorded at the control rate. With probability `perturb`
+    (drawn from seed + 3, so unperturbed demos stay those of `perturb=0`) the wrist is
+    disturbed once; the store keeps the expert's commands."""
     seed = episode_seed(base_seed, scenario, object_name, index)
     sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=file_objects(objects_file))
     expert = ScriptedExpert.for_trial(sim, seed)
+    perturbation = None
+    rng = np.random.default_rng(seed + 3)
+    if perturb > 0 and rng.random() < perturb:
+        perturbation = WristPerturbation.draw(
+            rng, expert.reaction_s, sim.user.arrival_time, np.degrees(expert.plan.ps_rad)
+        )
     images, encoders, actions, raw_frames, distances = [], [], [], [], []
     observation = sim.observe()
     tail = SuccessTail()
@@ -98,6 +114,8 @@ def run_demo(
             distances.append(sim.distance_to_grasp_m())
             if raw:
                 raw_frames.append(observation.raw_frame)
+            if perturbation is not None:
+                command = perturbation.executed(sim.time, command)
             observation = sim.step(command)
             if tail.over(sim):
                 break
@@ -115,6 +133,7 @@ def run_demo(
         np.stack(actions),
         raw_frames if raw else None,
         np.array(distances),
+        perturbation,
     )
 
 
@@ -163,16 +182,19 @@ def collect(
     keep_failures: bool = False,
     overwrite: bool = False,
     objects_file: str | Path | None = None,
+    perturb: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
     if episodes_per_object < 1:
         raise HannesError("--episodes-per-object must be at least 1")
+    if not 0.0 <= perturb <= 1.0:
+        raise HannesError(f"--perturb is a share of the demos, 0..1, got {perturb}")
     out = Path(out)
     raw_dir = Path(raw_dir) if raw_dir else None
     objects_file = str(objects_file) if objects_file else None
     jobs = [
-        (s, o, k, seed, raw_dir is not None, objects_file)
+        (s, o, k, seed, raw_dir is not None, objects_file, perturb)
         for s in scenarios
         for o in objects
         for k in range(episodes_per_object)

@@ -25,6 +25,7 @@ def _cmd_collect(args) -> int:
         keep_failures=args.keep_failures,
         overwrite=args.overwrite,
         objects_file=args.objects_file,
+        perturb=args.perturb,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -89,6 +90,14 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--keep-failures",
         action="store_true",
         help="also store demos in which the expert failed (label success=false)",
+    )
+    collect.add_argument(
+        "--perturb",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of demos (0..1) whose wrist is disturbed once while the expert's "
+        "correction is recorded (DART-style recovery data; default 0)",
     )
     collect.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     collect.add_argument("--summary-json", action="store_true", help="print a JSON summary")

@@ -1,0 +1,63 @@
+"""Wrist perturbations in demonstrations: the window, the executed command, the recorded one."""
+
+import numpy as np
+import pytest
+
+from hannes_imitation.device import WRIST_FE, WRIST_PS, WRIST_PS_RANGE_DEG
+from hannes_imitation.errors import HannesError
+from hannes_imitation.sim.collect import CONTROL_PERIOD_S, collect, run_demo
+from hannes_imitation.sim.perturbation import (
+    FE_OFFSET_UNITS,
+    LATEST_END_BEFORE_ARRIVAL_S,
+    WINDOW_S,
+    WristPerturbation,
+)
+
+
+def test_the_window_ends_a_second_before_arrival_and_turns_where_the_joint_has_room():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        p = WristPerturbation.draw(rng, earliest_s=0.3, arrival_s=4.0, ps_plan_deg=80.0)
+        assert 0.3 <= p.start_s <= 4.0 - LATEST_END_BEFORE_ARRIVAL_S - WINDOW_S[1]
+        assert WINDOW_S[0] <= p.duration_s <= WINDOW_S[1]
+        assert abs(p.fe_offset) <= FE_OFFSET_UNITS
+        assert p.ps == WRIST_PS.low  # 80° + a 13° turn would pass the +90° end stop
+    ways = {WristPerturbation.draw(rng, 0.3, 4.0, ps_plan_deg=0.0).ps for _ in range(50)}
+    assert ways == {WRIST_PS.low, WRIST_PS.high}
+    # an arrival too soon for a window still gives one, at the earliest moment
+    assert WristPerturbation.draw(rng, 0.3, 1.0, 0.0).start_s == 0.3
+    assert WRIST_PS_RANGE_DEG == (-90.0, 90.0)
+
+
+def test_the_executed_command_is_disturbed_inside_the_window_only():
+    p = WristPerturbation(start_s=1.0, duration_s=0.3, ps=WRIST_PS.high, fe_offset=-12.0)
+    command = np.array([40.0, 5.0, -30.0])
+    assert p.executed(0.95, command) is command
+    assert p.executed(1.3, command) is command
+    hand, fe, ps = p.executed(1.1, command)
+    assert (hand, fe, ps) == (40.0, WRIST_FE.low, WRIST_PS.high)  # F/E clipped at its bound
+
+
+def test_a_perturbed_demo_records_the_expert_correcting_the_wrist():
+    demo = run_demo("table", "004_sugar_box", 0, perturb=1.0)
+    p = demo.perturbation
+    assert demo.label()["wrist_perturbation"] == p.label()
+    time = np.arange(len(demo.actions)) * CONTROL_PERIOD_S
+    recorded_ps = demo.actions[:, 2]
+    after_start = time >= p.start_s
+    # the disturbance is executed, not recorded: the expert turns back against it
+    assert np.any(recorded_ps[after_start] == -p.ps)
+    # F/E is pushed off the expert's set-point while the recorded command stays on it
+    window = (time >= p.start_s + 0.2) & (time < p.start_s + p.duration_s)
+    fe_gap = demo.encoders[window, 1] - demo.actions[window, 1]
+    assert abs(p.fe_offset) > 5  # this seed's draw: large enough to see on the encoder
+    assert np.median(fe_gap) * np.sign(p.fe_offset) > 0.5 * abs(p.fe_offset)
+
+
+def test_demos_are_unperturbed_by_default():
+    assert run_demo("table", "013_apple", 0).perturbation is None
+
+
+def test_collect_refuses_a_share_outside_0_to_1(tmp_path):
+    with pytest.raises(HannesError, match="--perturb"):
+        collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", perturb=1.5)
