@@ -17,7 +17,7 @@ from .errors import HannesError
 from .evaluate import DEFAULT_SEED, evaluate
 from .extras import require_extra
 from .pipeline import Plan, machine, run_demo, run_pipeline
-from .policy.config import PRESETS, preset
+from .policy.config import PRESETS, PolicyConfig, preset
 from .results_doc import write_results
 from .tasks import parse_scenarios
 from .train import train
@@ -27,8 +27,10 @@ from .validate import format_summary, validate
 def _cmd_train(args) -> int:
     require_extra("policy", "train")
     if args.resume:
-        if args.set or args.preset:
-            raise HannesError("--resume continues a run with its own config: drop --preset/--set")
+        if args.set or args.preset or args.init_from:
+            raise HannesError(
+                "--resume continues a run with its own config: drop --preset/--set/--init-from"
+            )
         if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
             raise HannesError("--out and --resume name different run folders")
         result = train(
@@ -37,8 +39,15 @@ def _cmd_train(args) -> int:
     else:
         if not args.out:
             raise HannesError("--out RUN_DIR is required (or --resume RUN_DIR)")
-        config = preset(args.preset or "paper").with_overrides(args.set or [])
-        result = train(args.dataset, args.out, config, device=args.device, progress=not args.quiet)
+        config = _new_run_config(args)
+        result = train(
+            args.dataset,
+            args.out,
+            config,
+            device=args.device,
+            progress=not args.quiet,
+            init_from=args.init_from,
+        )
     from accelerate import PartialState  # heavy
 
     state = PartialState()  # the one train() started
@@ -50,6 +59,18 @@ def _cmd_train(args) -> int:
     if state.use_distributed:
         state.destroy_process_group()
     return 0
+
+
+def _new_run_config(args) -> PolicyConfig:
+    """A preset with `--set`, or with `--init-from` the checkpoint's own config with `--set`."""
+    if not args.init_from:
+        return preset(args.preset or "paper").with_overrides(args.set or [])
+    if args.preset:
+        raise HannesError("--init-from takes the checkpoint's config: drop --preset (use --set)")
+    from .policy.checkpoint import read_metadata  # torch
+
+    meta = read_metadata(args.init_from)
+    return PolicyConfig.from_dict(meta["config"]).with_overrides(args.set or [])
 
 
 def _cmd_validate(args) -> int:
@@ -225,6 +246,11 @@ def _register_train(commands) -> None:
         help="override one config value (JSON), e.g. --set epochs=10 --set ema=true",
     )
     p.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
+    p.add_argument(
+        "--init-from",
+        metavar="CHECKPOINT",
+        help="fine-tune: start from this checkpoint's weights and config (--set still applies)",
+    )
     p.add_argument("--device", default="auto", help="cpu, cuda, cuda:1 (default: auto)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.set_defaults(func=_cmd_train)

@@ -123,7 +123,14 @@ def _check_accelerator(accelerator, device: str, config: PolicyConfig) -> None:
 class _Run:
     """The run folder and what is fixed for the run: config, split, normalizer, data."""
 
-    def __init__(self, dataset, run_dir: Path, config: PolicyConfig | None, resume: bool):
+    def __init__(
+        self,
+        dataset,
+        run_dir: Path,
+        config: PolicyConfig | None,
+        resume: bool,
+        init_from: str | Path | None = None,
+    ):
         from .data.windows import (
             EpisodeSplit,
             dataset_fingerprint,
@@ -170,6 +177,7 @@ class _Run:
                     f"episodes need at least {shortest} steps"
                 )
         self._identities, self._dataset = identities, dataset
+        self._init_from = str(Path(init_from).resolve()) if init_from else None
         self.normalizer = fit_normalizer(self.store, self.split.train)
 
     def resolve_precision(self, device) -> None:
@@ -185,6 +193,8 @@ class _Run:
         self.split.save(self.dir / SPLIT_FILE, self.store, self._identities)
         (self.dir / CONFIG_FILE).write_text(self.config.to_json())
         run_info = {"dataset": str(Path(self._dataset).resolve()), "fingerprint": self.fingerprint}
+        if self._init_from:
+            run_info["init_from"] = self._init_from
         (self.dir / RUN_FILE).write_text(json.dumps(run_info, indent=2))
 
     @functools.cached_property
@@ -465,27 +475,30 @@ def train(
     device: str = "auto",
     progress: bool = True,
     accelerator=None,
+    init_from: str | Path | None = None,
 ) -> TrainResult:
     """Train (or, with `resume`, continue) a run. `stop_after_epoch` ends this call early, as an
     interruption would, leaving a resumable run. `accelerator` (default: `make_accelerator`)
-    must split batches and leave precision to the config. Every process returns the result."""
+    must split batches and leave precision to the config. `init_from`: a new run starts from
+    that checkpoint's weights (fine-tuning; `config` must build the same network) with its own
+    optimizer, schedule and normalizer. Every process returns the result."""
     import torch
     from accelerate.utils import broadcast_object_list
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
+    from .policy.checkpoint import load_weights
     from .policy.diffusion import DiffusionPolicy
 
     accelerator = accelerator or make_accelerator(device)
     main, rank = accelerator.is_main_process, accelerator.process_index
-    run = _Run(dataset, Path(run_dir), config, resume)
+    if resume and init_from:
+        raise HannesError("--init-from starts a new run; --resume continues one: choose one")
+    run = _Run(dataset, Path(run_dir), config, resume, init_from)
     if not resume:
         run.resolve_precision(accelerator.device)
     c, dev = run.config, accelerator.device
     _check_accelerator(accelerator, device, c)
-    accelerator.wait_for_everyone()  # every process has checked the folder before it is written
-    if main and not resume:
-        run.write()
     if main:
         _warn_if_accelerate_sets_precision(c)
     train_loader = run.loader("train", shuffle_seed=c.seed)
@@ -495,6 +508,11 @@ def train(
 
     torch.manual_seed(c.seed)
     policy = DiffusionPolicy(c, run.normalizer).to(dev)
+    if init_from and not resume:
+        load_weights(policy, init_from, dev)
+    accelerator.wait_for_everyone()  # every process has checked the folder before it is written
+    if main and not resume:
+        run.write()
     policy.vision.to(memory_format=torch.channels_last)  # oneDNN/cuDNN's fast layout
     optimizer, lr_schedule, ema = _optimization(policy, c, steps_per_epoch * c.epochs)
     result = TrainResult(run.dir, 0)

@@ -248,6 +248,46 @@ def test_cli_trains_and_reports_bad_input_with_exit_2(store, tmp_path, capsys):
         assert message in capsys.readouterr().err
 
 
+def test_init_from_starts_a_new_run_from_a_checkpoints_weights(store, tmp_path, capsys):
+    base = train(store, tmp_path / "base", replace(TINY, epochs=1), progress=False)
+    checkpoint = base.run_dir / LAST
+    # zero epochs of fine-tuning would be the checkpoint itself: one epoch at lr ~0 stays near it
+    args = ["train", "--dataset", str(store), "--init-from", str(checkpoint), "--quiet"]
+    still = ["--set", "lr=1e-9", "--set", "warmup_steps=0", "--set", "epochs=1"]
+    assert main([*args, "--out", str(tmp_path / "tuned"), *still]) == 0
+    start = load_policy(checkpoint).state_dict()
+    tuned = load_policy(tmp_path / "tuned" / LAST)
+    for key, value in tuned.state_dict().items():
+        if value.is_floating_point():
+            torch.testing.assert_close(value, start[key], rtol=1e-4, atol=1e-5)
+    assert tuned.config.lr == 1e-9 and tuned.config.image_shape == TINY.image_shape
+    run_info = json.loads((tmp_path / "tuned" / "run.json").read_text())
+    assert run_info["init_from"] == str(checkpoint.resolve())
+    # a fresh run with the same settings does not start there
+    fresh = train(store, tmp_path / "fresh", replace(TINY, lr=1e-9, epochs=1), progress=False)
+    fresh_weights = load_policy(fresh.run_dir / LAST).state_dict()
+    assert any(
+        not torch.allclose(fresh_weights[k], v) for k, v in start.items() if v.is_floating_point()
+    )
+    capsys.readouterr()
+    cases = [
+        ([*args, "--out", str(tmp_path / "a"), "--preset", "cpu-small"], "drop --preset"),
+        (
+            [*args, "--out", str(tmp_path / "b"), "--set", 'vision_backbone="resnet10"'],
+            "does not fit this network",
+        ),
+        (
+            ["train", "--dataset", str(store), "--init-from", str(tmp_path), "--out", "c"],
+            "not a checkpoint",
+        ),
+        (["train", "--resume", str(tmp_path / "tuned"), "--init-from", str(checkpoint)], "drop"),
+    ]
+    assert not (tmp_path / "b").exists()  # refused before anything was written
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        assert message in capsys.readouterr().err
+
+
 def test_missing_policy_packages_give_a_clear_message(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(EXTRA_MODULES, "policy", ("torch", "no_such_module_xyz"))
     assert main(["train", "--dataset", "x", "--out", str(tmp_path / "run")]) == 2

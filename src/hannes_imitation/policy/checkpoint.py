@@ -114,8 +114,15 @@ def load_policy(path: str | Path, device: str = "cpu") -> DiffusionPolicy:
     folder = checkpoint_folder(path)
     config = PolicyConfig.from_dict(meta["config"])
     policy = DiffusionPolicy(config, PolicyNormalizer.from_dict(meta["normalizer"]))
-    try:
-        load_model(policy, str(folder / WEIGHTS_FILE), strict=True, device=device)
-    except (SafetensorError, RuntimeError, OSError) as exc:
-        raise HannesError(f"{folder / WEIGHTS_FILE} does not match its config: {exc}") from exc
+    load_weights(policy, folder, device)
     return policy.to(device).eval()
+
+
+def load_weights(policy: DiffusionPolicy, path: str | Path, device: str = "cpu") -> None:
+    """Put a checkpoint's weights into `policy`, whose config must build the same network."""
+    weights = checkpoint_folder(path) / WEIGHTS_FILE
+    try:
+        load_model(policy, str(weights), strict=True, device=str(device))
+    except (SafetensorError, RuntimeError, OSError) as exc:
+        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise HannesError(f"{weights} does not fit this network: {first_line}") from exc
