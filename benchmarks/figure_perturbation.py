@@ -1,11 +1,12 @@
-"""docs/images/wrist_perturbation.png: one recovery demonstration of `hannes sim collect --perturb`.
+"""docs/images/perturbation.png: a recovery demonstration of `hannes sim collect --perturb-*`.
 
-Top: palm frames before, during and after the disturbance. Bottom: the P/S command the hand
-executed against the one the store records (the expert's), and the F/E encoder against the
-recorded F/E command. Inside the shaded window the wrist is driven off course; the recorded
-commands are the expert's correction throughout, which is what the policy learns from.
+Top: palm frames before, during and after the wrist's disturbance. Bottom: the P/S command the
+hand executed against the one the store records (the expert's); the F/E encoder against the
+recorded F/E command; the hand's executed and recorded commands and its encoder. Inside the
+shaded windows the wrist is driven off course and the hand is kept open; the recorded commands
+are the expert's throughout, which is what the policy learns from.
 
-    .venv/bin/python benchmarks/figure_perturbation.py --out docs/images/wrist_perturbation.png
+    .venv/bin/python benchmarks/figure_perturbation.py --out docs/images/perturbation.png
 """
 
 from __future__ import annotations
@@ -30,37 +31,44 @@ def main() -> int:
     parser.add_argument("--scenario", default="table")
     parser.add_argument("--object", default="004_sugar_box")
     parser.add_argument("--index", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("docs/images/wrist_perturbation.png"))
+    parser.add_argument("--out", type=Path, default=Path("docs/images/perturbation.png"))
     args = parser.parse_args()
 
-    demo = run_demo(args.scenario, args.object, args.index, perturb=1.0)
-    p = demo.perturbation
+    demo = run_demo(args.scenario, args.object, args.index, perturb_wrist=1.0, perturb_hand=1.0)
+    wrist, hand = demo.perturbations
     time = np.arange(len(demo.actions)) * CONTROL_PERIOD_S
-    executed = np.stack([p.executed(t, a) for t, a in zip(time, demo.actions, strict=True)])
+    executed = np.stack(
+        [hand.executed(t, wrist.executed(t, a)) for t, a in zip(time, demo.actions, strict=True)]
+    )
 
-    figure = plt.figure(figsize=(12, 6.2))
+    figure = plt.figure(figsize=(13, 6.2))
     grid = figure.add_gridspec(2, len(FRAME_OFFSETS_S), height_ratios=[1, 1.3])
     for column, offset in enumerate(FRAME_OFFSETS_S):
-        step = int(np.clip(round((p.start_s + offset) / CONTROL_PERIOD_S), 0, len(time) - 1))
+        step = int(np.clip(round((wrist.start_s + offset) / CONTROL_PERIOD_S), 0, len(time) - 1))
         axis = figure.add_subplot(grid[0, column])
         axis.imshow(demo.images[step])
         axis.set_title(f"{time[step]:.2f} s", fontsize=9)
         axis.axis("off")
-    ps_axis = figure.add_subplot(grid[1, : len(FRAME_OFFSETS_S) // 2])
+    ps_axis, fe_axis, hand_axis = (figure.add_subplot(grid[1, 2 * k : 2 * k + 2]) for k in range(3))
     ps_axis.step(time, executed[:, 2], where="post", label="executed")
     ps_axis.step(time, demo.actions[:, 2], where="post", label="recorded (expert)", ls="--")
     ps_axis.set(xlabel="time (s)", ylabel="P/S velocity (units)", title="wrist P/S")
-    fe_axis = figure.add_subplot(grid[1, len(FRAME_OFFSETS_S) // 2 :])
     fe_axis.plot(time, demo.encoders[:, 1], label="encoder")
     fe_axis.plot(time, demo.actions[:, 1], ls="--", label="recorded (expert)")
     fe_axis.set(xlabel="time (s)", ylabel="F/E (units)", title="wrist F/E")
     for axis in (ps_axis, fe_axis):
-        axis.axvspan(p.start_s, p.start_s + p.duration_s, color="orange", alpha=0.25)
+        axis.axvspan(wrist.start_s, wrist.start_s + wrist.duration_s, color="orange", alpha=0.25)
+    hand_axis.plot(time, executed[:, 0], label="executed")
+    hand_axis.plot(time, demo.actions[:, 0], ls="--", label="recorded (expert)")
+    hand_axis.plot(time, demo.encoders[:, 0], label="encoder", alpha=0.7)
+    hand_axis.axvspan(hand.release_s - hand.delay_s, hand.release_s, color="orange", alpha=0.25)
+    hand_axis.set(xlabel="time (s)", ylabel="hand (units, 0 = open)", title="hand")
+    for axis in (ps_axis, fe_axis, hand_axis):
         axis.legend(fontsize=8)
     figure.suptitle(
-        f"{args.scenario} {args.object} #{args.index}: P/S {p.ps:+.0f} and F/E "
-        f"{p.fe_offset:+.1f} units for {p.duration_s:.2f} s (shaded); "
-        f"expert {'succeeded' if demo.success else 'failed'}",
+        f"{args.scenario} {args.object} #{args.index}: P/S {wrist.ps:+.0f} and F/E "
+        f"{wrist.fe_offset:+.1f} units for {wrist.duration_s:.2f} s, hand kept open "
+        f"{hand.delay_s:.2f} s (shaded); expert {'succeeded' if demo.success else 'failed'}",
         fontsize=10,
     )
     figure.tight_layout()

@@ -1,4 +1,4 @@
-"""Wrist perturbations in demonstrations: the window, the executed command, the recorded one."""
+"""Perturbed demonstrations (DART): the windows, the executed commands, the recorded ones."""
 
 import numpy as np
 import pytest
@@ -8,8 +8,10 @@ from hannes_imitation.errors import HannesError
 from hannes_imitation.sim.collect import CONTROL_PERIOD_S, collect, run_demo
 from hannes_imitation.sim.perturbation import (
     FE_OFFSET_UNITS,
+    HAND_DELAY_S,
     LATEST_END_BEFORE_ARRIVAL_S,
     WINDOW_S,
+    HandDelay,
     WristPerturbation,
 )
 
@@ -38,26 +40,43 @@ def test_the_executed_command_is_disturbed_inside_the_window_only():
     assert (hand, fe, ps) == (40.0, WRIST_FE.low, WRIST_PS.high)  # F/E clipped at its bound
 
 
-def test_a_perturbed_demo_records_the_expert_correcting_the_wrist():
-    demo = run_demo("table", "004_sugar_box", 0, perturb=1.0)
-    p = demo.perturbation
-    assert demo.label()["wrist_perturbation"] == p.label()
+def test_the_hand_is_kept_open_until_the_release_only():
+    rng = np.random.default_rng(1)
+    delays = [HandDelay.draw(rng, arrival_s=3.0) for _ in range(100)]
+    assert all(HAND_DELAY_S[0] <= d.delay_s <= HAND_DELAY_S[1] for d in delays)
+    assert all(d.release_s == pytest.approx(2.9 + d.delay_s) for d in delays)
+    delay = HandDelay(release_s=3.5, delay_s=0.6)
+    np.testing.assert_array_equal(delay.executed(3.4, np.array([30.0, 50.0, 30.0])), [0, 50, 30])
+    command = np.array([30.0, 50.0, 30.0])
+    assert delay.executed(3.5, command) is command
+
+
+def test_a_perturbed_demo_records_the_expert_and_executes_the_disturbance():
+    demo = run_demo("table", "004_sugar_box", 0, perturb_wrist=1.0, perturb_hand=1.0)
+    wrist, hand = demo.perturbations
+    label = demo.label()
+    assert label["wrist_perturbation"] == wrist.label() and label["hand_delay"] == hand.label()
     time = np.arange(len(demo.actions)) * CONTROL_PERIOD_S
     recorded_ps = demo.actions[:, 2]
-    after_start = time >= p.start_s
     # the disturbance is executed, not recorded: the expert turns back against it
-    assert np.any(recorded_ps[after_start] == -p.ps)
+    assert np.any(recorded_ps[time >= wrist.start_s] == -wrist.ps)
     # F/E is pushed off the expert's set-point while the recorded command stays on it
-    window = (time >= p.start_s + 0.2) & (time < p.start_s + p.duration_s)
+    window = (time >= wrist.start_s + 0.2) & (time < wrist.start_s + wrist.duration_s)
     fe_gap = demo.encoders[window, 1] - demo.actions[window, 1]
-    assert abs(p.fe_offset) > 5  # this seed's draw: large enough to see on the encoder
-    assert np.median(fe_gap) * np.sign(p.fe_offset) > 0.5 * abs(p.fe_offset)
+    assert abs(wrist.fe_offset) > 5  # this seed's draw: large enough to see on the encoder
+    assert np.median(fe_gap) * np.sign(wrist.fe_offset) > 0.5 * abs(wrist.fe_offset)
+    # the recorded hand closes while the hand, kept open, still reads open
+    held_open = (time >= hand.release_s - 0.3) & (time < hand.release_s)
+    assert np.all(demo.actions[held_open, 0] > 10) and np.all(demo.encoders[held_open, 0] < 3)
+    assert demo.success  # the expert still grasps after both
 
 
 def test_demos_are_unperturbed_by_default():
-    assert run_demo("table", "013_apple", 0).perturbation is None
+    assert run_demo("table", "013_apple", 0).perturbations == ()
 
 
 def test_collect_refuses_a_share_outside_0_to_1(tmp_path):
-    with pytest.raises(HannesError, match="--perturb"):
-        collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", perturb=1.5)
+    with pytest.raises(HannesError, match="--perturb-wrist"):
+        collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", perturb_wrist=1.5)
+    with pytest.raises(HannesError, match="--perturb-hand"):
+        collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", perturb_hand=-0.1)

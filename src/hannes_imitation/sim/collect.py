@@ -6,9 +6,9 @@ pairing: the reference at the same step as the newest observation). A demo ends 
 after the grasp succeeded, or at the 10 s limit. Episode seeds depend only on (base seed,
 scenario, object, index), so any selection of the design reproduces the same demos. Workers run
 trials in parallel; the main process appends finished demos to the store in design order; the
-store appears at its path only when the collection is complete. With `perturb` > 0 that share
-of the demos disturbs the wrist for a moment while recording the expert's correction
-(`perturbation.py`).
+store appears at its path only when the collection is complete. With `perturb_wrist` or
+`perturb_hand` > 0 that share of the demos disturbs the wrist, or keeps the hand open, for a
+moment while recording the expert's commands (`perturbation.py`).
 """
 
 from __future__ import annotations
@@ -31,13 +31,16 @@ from ..tasks import STORED_SCENARIO
 from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
 from .objects import ObjectSpec, load_objects_file
-from .perturbation import WristPerturbation
+from .perturbation import HandDelay, WristPerturbation
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
 
 
 def episode_seed(base_seed: int, scenario: str, object_name: str, index: int) -> int:
     return zlib.crc32(f"{base_seed}/{scenario}/{object_name}/{index}".encode())
+
+
+PERTURBATION_LABELS = {WristPerturbation: "wrist_perturbation", HandDelay: "hand_delay"}
 
 
 @dataclass
@@ -53,7 +56,7 @@ class Demo:
     actions: np.ndarray  # (T, 3)
     raw_frames: list[np.ndarray] | None = None
     distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
-    perturbation: WristPerturbation | None = None
+    perturbations: tuple[WristPerturbation | HandDelay, ...] = ()
 
     def label(self) -> dict:
         label = {
@@ -64,8 +67,8 @@ class Demo:
             "success": self.success,
             "source": "sim",
         }
-        if self.perturbation is not None:
-            label["wrist_perturbation"] = self.perturbation.label()
+        for perturbation in self.perturbations:
+            label[PERTURBATION_LABELS[type(perturbation)]] = perturbation.label()
         return label
 
     def episode(self) -> dict[str, np.ndarray]:
@@ -88,20 +91,25 @@ def run_demo(
     base_seed: int = 0,
     raw: bool = False,
     objects_file: str | None = None,
-    perturb: float = 0.0,
+    perturb_wrist: float = 0.0,
+    perturb_hand: float = 0.0,
 ) -> Demo:
-    """One expert demonstration, recorded at the control rate. With probability `perturb`
-    (drawn from seed + 3, so unperturbed demos stay those of `perturb=0`) the wrist is
-    disturbed once; the store keeps the expert's commands."""
+    """One expert demonstration, recorded at the control rate. With probability `perturb_wrist`
+    the wrist is disturbed once, with probability `perturb_hand` the hand is kept open for a
+    while after the expert closes it; the store keeps the expert's commands. The draws come
+    from seed + 3, the wrist's first, so demos drawn unperturbed stay those of no perturbation
+    and a wrist-only collection stays the same when the hand's share is added."""
     seed = episode_seed(base_seed, scenario, object_name, index)
     sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=file_objects(objects_file))
     expert = ScriptedExpert.for_trial(sim, seed)
-    perturbation = None
+    perturbations = []
     rng = np.random.default_rng(seed + 3)
-    if perturb > 0 and rng.random() < perturb:
-        perturbation = WristPerturbation.draw(
-            rng, expert.reaction_s, sim.user.arrival_time, np.degrees(expert.plan.ps_rad)
-        )
+    arrival_s = sim.user.arrival_time
+    if perturb_wrist > 0 and rng.random() < perturb_wrist:
+        ps_plan_deg = np.degrees(expert.plan.ps_rad)
+        perturbations.append(WristPerturbation.draw(rng, expert.reaction_s, arrival_s, ps_plan_deg))
+    if perturb_hand > 0 and rng.random() < perturb_hand:
+        perturbations.append(HandDelay.draw(rng, arrival_s))
     images, encoders, actions, raw_frames, distances = [], [], [], [], []
     observation = sim.observe()
     tail = SuccessTail()
@@ -114,7 +122,7 @@ def run_demo(
             distances.append(sim.distance_to_grasp_m())
             if raw:
                 raw_frames.append(observation.raw_frame)
-            if perturbation is not None:
+            for perturbation in perturbations:
                 command = perturbation.executed(sim.time, command)
             observation = sim.step(command)
             if tail.over(sim):
@@ -133,7 +141,7 @@ def run_demo(
         np.stack(actions),
         raw_frames if raw else None,
         np.array(distances),
-        perturbation,
+        tuple(perturbations),
     )
 
 
@@ -182,19 +190,21 @@ def collect(
     keep_failures: bool = False,
     overwrite: bool = False,
     objects_file: str | Path | None = None,
-    perturb: float = 0.0,
+    perturb_wrist: float = 0.0,
+    perturb_hand: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
     if episodes_per_object < 1:
         raise HannesError("--episodes-per-object must be at least 1")
-    if not 0.0 <= perturb <= 1.0:
-        raise HannesError(f"--perturb is a share of the demos, 0..1, got {perturb}")
+    for name, share in (("wrist", perturb_wrist), ("hand", perturb_hand)):
+        if not 0.0 <= share <= 1.0:
+            raise HannesError(f"--perturb-{name} is a share of the demos, 0..1, got {share}")
     out = Path(out)
     raw_dir = Path(raw_dir) if raw_dir else None
     objects_file = str(objects_file) if objects_file else None
     jobs = [
-        (s, o, k, seed, raw_dir is not None, objects_file, perturb)
+        (s, o, k, seed, raw_dir is not None, objects_file, perturb_wrist, perturb_hand)
         for s in scenarios
         for o in objects
         for k in range(episodes_per_object)

@@ -25,7 +25,8 @@ def _cmd_collect(args) -> int:
         keep_failures=args.keep_failures,
         overwrite=args.overwrite,
         objects_file=args.objects_file,
-        perturb=args.perturb,
+        perturb_wrist=args.perturb_wrist,
+        perturb_hand=args.perturb_hand,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -92,12 +93,20 @@ def register(commands: argparse._SubParsersAction) -> None:
         help="also store demos in which the expert failed (label success=false)",
     )
     collect.add_argument(
-        "--perturb",
+        "--perturb-wrist",
         type=float,
         default=0.0,
         metavar="SHARE",
         help="share of demos (0..1) whose wrist is disturbed once while the expert's "
         "correction is recorded (DART-style recovery data; default 0)",
+    )
+    collect.add_argument(
+        "--perturb-hand",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of demos (0..1) whose hand stays open 0.2-1 s after the expert closes it, "
+        "the expert's closing recorded (default 0)",
     )
     collect.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     collect.add_argument("--summary-json", action="store_true", help="print a JSON summary")

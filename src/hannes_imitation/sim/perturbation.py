@@ -1,12 +1,19 @@
-"""Noise injected into the wrist during a demonstration, so the data shows how to recover.
+"""Noise injected into a demonstration, so the data shows how to recover from a policy's errors.
 
-A policy learnt from clean demonstrations never sees a wrist that has turned the wrong way:
-in closed loop its first error takes it to views no demonstration had, where it does not know
-what to do (the object drifts out of the palm camera and the hand never closes). Following
-DART (Laskey et al., "DART: Noise Injection for Robust Imitation Learning", CoRL 2017), a
-perturbed demonstration *executes* a disturbed wrist command for a short window while it
-*records* the expert's own command, which the expert keeps computing from the true state: the
-store then pairs off-course views with the correction that brings the wrist back.
+A policy learnt from clean demonstrations never sees a wrist that has turned the wrong way, nor
+a hand still open at the object: in closed loop its first error takes it to views no
+demonstration had, where it does not know what to do (the object drifts out of the palm camera;
+the hand waits at the object and never closes). Following DART (Laskey et al., "DART: Noise
+Injection for Robust Imitation Learning", CoRL 2017), a perturbed demonstration *executes* a
+disturbed command for a moment while it *records* the expert's own command, which the expert
+keeps computing from the true state: the store then pairs the off-course states with the
+command that brings the hand back on course.
+
+- `WristPerturbation`: P/S driven at full speed one way and F/E pushed off its set-point for a
+  short window during the approach.
+- `HandDelay`: the hand kept open for a while after the expert starts closing, so the store
+  shows a closing command where the hand's encoder still reads open (the expert's command does
+  not follow the encoder, and the policy should not either).
 """
 
 from __future__ import annotations
@@ -20,6 +27,8 @@ from ..device import WRIST_FE, WRIST_PS, WRIST_PS_DEG_PER_S_PER_UNIT, WRIST_PS_R
 WINDOW_S = (0.15, 0.5)  # how long the disturbance lasts: a 13-45° wrong turn of P/S at full speed
 FE_OFFSET_UNITS = 15.0  # F/E is pushed up to this far off the expert's set-point
 LATEST_END_BEFORE_ARRIVAL_S = 1.0  # the expert has a second left to correct before contact
+HAND_DELAY_S = (0.2, 1.0)  # how long the hand stays open once the expert closes
+EXPERT_CLOSES_BEFORE_ARRIVAL_S = 0.1  # `ScriptedExpert`: closing starts this long before arrival
 
 
 @dataclass(frozen=True)
@@ -72,4 +81,26 @@ class WristPerturbation:
 
     def label(self) -> dict:
         """What the demonstration's label records of the disturbance."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class HandDelay:
+    """The hand held open until `release_s`: the expert starts closing `delay_s` earlier."""
+
+    release_s: float
+    delay_s: float
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, arrival_s: float) -> HandDelay:
+        delay = float(rng.uniform(*HAND_DELAY_S))
+        return cls(release_s=arrival_s - EXPERT_CLOSES_BEFORE_ARRIVAL_S + delay, delay_s=delay)
+
+    def executed(self, time_s: float, command: np.ndarray) -> np.ndarray:
+        """`command` with the hand open before the release, unchanged after it."""
+        if time_s >= self.release_s:
+            return command
+        return np.array([0.0, *command[1:]])
+
+    def label(self) -> dict:
         return asdict(self)
