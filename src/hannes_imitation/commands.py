@@ -19,6 +19,7 @@ from .extras import require_extra
 from .pipeline import Plan, machine, run_demo, run_pipeline
 from .policy.config import PRESETS, PolicyConfig, preset
 from .results_doc import write_results
+from .sim.commands import add_perturb_args
 from .tasks import parse_scenarios
 from .train import train
 from .validate import format_summary, validate
@@ -162,6 +163,8 @@ def _cmd_reproduce(args) -> int:
         seen_trials=args.seen_trials or args.trials,
         baseline_trials=args.baseline_trials,
         demos_per_object=args.demos_per_object,
+        perturb_wrist=args.perturb_wrist,
+        perturb_hand=args.perturb_hand,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
         policy=not args.baselines_only,
@@ -196,6 +199,7 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
     reproduce.add_argument("--docs", default="docs/results.md", help="the results page")
     reproduce.add_argument("--set", action="append", metavar="KEY=VALUE", help="training config")
     reproduce.add_argument("--demos-per-object", type=int, default=10)
+    add_perturb_args(reproduce)
     reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
     reproduce.add_argument(
         "--seen-trials", type=int, default=None, help="on the seen objects (default: --trials)"

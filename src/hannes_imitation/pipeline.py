@@ -37,6 +37,9 @@ class Plan:
     unseen: tuple[str, ...] = UNSEEN_OBJECTS
     scenarios: tuple[str, ...] = SCENARIOS
     demos_per_object: int = 10
+    # shares of the demos collected as recovery demonstrations (`sim/perturbation.py`)
+    perturb_wrist: float = 0.0
+    perturb_hand: float = 0.0
     preset: str = "cpu-small"
     overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
     trials: int = 10  # closed-loop trials per object and scenario for the policies (unseen)
@@ -120,6 +123,8 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             store,
             workers=plan.workers,
             seed=plan.seed,
+            perturb_wrist=plan.perturb_wrist,
+            perturb_hand=plan.perturb_hand,
         ),
     )
     config = preset(plan.preset).with_overrides(list(plan.overrides))

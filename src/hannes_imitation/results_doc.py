@@ -323,10 +323,19 @@ def _design(plan: dict) -> str:
         )
     else:
         learned = f"{plan['trials']} for the visual servo on the unseen objects, "
+    shares = [
+        f"{round(100 * plan[key])} % {what}"
+        for key, what in (
+            ("perturb_wrist", "with the wrist disturbed once"),
+            ("perturb_hand", "with the hand kept open after the expert closed it"),
+        )
+        if plan.get(key)
+    ]
+    recovery = f"; recovery demonstrations: {', '.join(shares)}" if shares else ""
     return (
         f"Dataset: simulated expert demonstrations, {len(plan['scenarios'])} scenarios x "
         f"{len(plan['objects'])} objects x {plan['demos_per_object']} (failed or sim_invalid "
-        "expert trials left out). Closed loop, trials per object and scenario: "
+        f"expert trials left out{recovery}). Closed loop, trials per object and scenario: "
         f"{learned}{plan['baseline_trials']} for the expert and the naive and wrong-wrist "
         "baselines; on scenes not used for training; success = object lifted 5 cm and held "
         "0.5 s within 10 s, sim_invalid trials counted as failures. Intervals are 95 % Wilson "

@@ -7,6 +7,7 @@ import json
 import re
 from dataclasses import replace
 
+from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.pipeline import Plan, run_pipeline, summary_table
 from hannes_imitation.results_doc import write_results
 
@@ -15,6 +16,8 @@ TINY = Plan(
     unseen=(),  # the unseen-object stages are the same code on other objects
     scenarios=("table",),
     demos_per_object=3,
+    perturb_wrist=1.0,  # the stage passes the shares on to the collection
+    perturb_hand=0.5,
     overrides=("image_shape=[32, 32]", "epochs=1", "batch_size=16", "num_workers=0"),
     trials=1,
     seen_trials=1,
@@ -53,6 +56,11 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
         assert heading in text
     assert "| 013_apple |" in text and "/ 10/10" in text  # sim beside the paper's 10/10
     assert "not the paper preset's results" in text
+    assert (
+        "recovery demonstrations: 100 % with the wrist disturbed once, 50 % with the hand" in text
+    )
+    labels = DatasetStore(out / "dataset.zarr").labels
+    assert all("wrist_perturbation" in label for label in labels)
     assert (tmp_path / "docs" / "images" / "results_offline_validation.png").exists()
     # user objects nobody trained on: the policy, the expert and naive are scored on them too
     user = tmp_path / "objects.json"

@@ -64,6 +64,26 @@ def _cmd_random_objects(args) -> int:
     return 0
 
 
+def add_perturb_args(parser: argparse.ArgumentParser) -> None:
+    """The shares of recovery demonstrations, for every command that collects."""
+    parser.add_argument(
+        "--perturb-wrist",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of demos (0..1) whose wrist is disturbed once while the expert's "
+        "correction is recorded (DART-style recovery data; default 0)",
+    )
+    parser.add_argument(
+        "--perturb-hand",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of demos (0..1) whose hand stays open 0.2-1 s after the expert closes it, "
+        "the expert's closing recorded (default 0)",
+    )
+
+
 def register(commands: argparse._SubParsersAction) -> None:
     sim = commands.add_parser("sim", help="the MuJoCo simulation of the prosthesis")
     sub = sim.add_subparsers(dest="sim_command", required=True)
@@ -92,22 +112,7 @@ def register(commands: argparse._SubParsersAction) -> None:
         action="store_true",
         help="also store demos in which the expert failed (label success=false)",
     )
-    collect.add_argument(
-        "--perturb-wrist",
-        type=float,
-        default=0.0,
-        metavar="SHARE",
-        help="share of demos (0..1) whose wrist is disturbed once while the expert's "
-        "correction is recorded (DART-style recovery data; default 0)",
-    )
-    collect.add_argument(
-        "--perturb-hand",
-        type=float,
-        default=0.0,
-        metavar="SHARE",
-        help="share of demos (0..1) whose hand stays open 0.2-1 s after the expert closes it, "
-        "the expert's closing recorded (default 0)",
-    )
+    add_perturb_args(collect)
     collect.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     collect.add_argument("--summary-json", action="store_true", help="print a JSON summary")
     collect.add_argument(
