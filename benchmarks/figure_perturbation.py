@@ -22,6 +22,7 @@ import numpy as np
 
 from hannes_imitation.device import CONTROL_PERIOD_S
 from hannes_imitation.sim.collect import run_demo
+from hannes_imitation.sim.perturbation import executed
 
 FRAME_OFFSETS_S = (-0.3, 0.0, 0.25, 0.5, 0.8, 1.2)  # palm frames around the window's start
 
@@ -37,8 +38,8 @@ def main() -> int:
     demo = run_demo(args.scenario, args.object, args.index, perturb_wrist=1.0, perturb_hand=1.0)
     wrist, hand = demo.perturbations
     time = np.arange(len(demo.actions)) * CONTROL_PERIOD_S
-    executed = np.stack(
-        [hand.executed(t, wrist.executed(t, a)) for t, a in zip(time, demo.actions, strict=True)]
+    sent = np.stack(
+        [executed(demo.perturbations, t, a) for t, a in zip(time, demo.actions, strict=True)]
     )
 
     figure = plt.figure(figsize=(13, 6.2))
@@ -50,7 +51,7 @@ def main() -> int:
         axis.set_title(f"{time[step]:.2f} s", fontsize=9)
         axis.axis("off")
     ps_axis, fe_axis, hand_axis = (figure.add_subplot(grid[1, 2 * k : 2 * k + 2]) for k in range(3))
-    ps_axis.step(time, executed[:, 2], where="post", label="executed")
+    ps_axis.step(time, sent[:, 2], where="post", label="executed")
     ps_axis.step(time, demo.actions[:, 2], where="post", label="recorded (expert)", ls="--")
     ps_axis.set(xlabel="time (s)", ylabel="P/S velocity (units)", title="wrist P/S")
     fe_axis.plot(time, demo.encoders[:, 1], label="encoder")
@@ -58,7 +59,7 @@ def main() -> int:
     fe_axis.set(xlabel="time (s)", ylabel="F/E (units)", title="wrist F/E")
     for axis in (ps_axis, fe_axis):
         axis.axvspan(wrist.start_s, wrist.start_s + wrist.duration_s, color="orange", alpha=0.25)
-    hand_axis.plot(time, executed[:, 0], label="executed")
+    hand_axis.plot(time, sent[:, 0], label="executed")
     hand_axis.plot(time, demo.actions[:, 0], ls="--", label="recorded (expert)")
     hand_axis.plot(time, demo.encoders[:, 0], label="encoder", alpha=0.7)
     hand_axis.axvspan(hand.release_s - hand.delay_s, hand.release_s, color="orange", alpha=0.25)

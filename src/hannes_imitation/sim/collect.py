@@ -31,16 +31,13 @@ from ..tasks import STORED_SCENARIO
 from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
 from .objects import ObjectSpec, load_objects_file
-from .perturbation import HandDelay, WristPerturbation
+from .perturbation import HandDelay, WristPerturbation, executed
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
 
 
 def episode_seed(base_seed: int, scenario: str, object_name: str, index: int) -> int:
     return zlib.crc32(f"{base_seed}/{scenario}/{object_name}/{index}".encode())
-
-
-PERTURBATION_LABELS = {WristPerturbation: "wrist_perturbation", HandDelay: "hand_delay"}
 
 
 @dataclass
@@ -68,7 +65,7 @@ class Demo:
             "source": "sim",
         }
         for perturbation in self.perturbations:
-            label[PERTURBATION_LABELS[type(perturbation)]] = perturbation.label()
+            label[perturbation.LABEL] = perturbation.label()
         return label
 
     def episode(self) -> dict[str, np.ndarray]:
@@ -122,9 +119,7 @@ def run_demo(
             distances.append(sim.distance_to_grasp_m())
             if raw:
                 raw_frames.append(observation.raw_frame)
-            for perturbation in perturbations:
-                command = perturbation.executed(sim.time, command)
-            observation = sim.step(command)
+            observation = sim.step(executed(perturbations, sim.time, command))
             if tail.over(sim):
                 break
     finally:

@@ -23,6 +23,7 @@ from .grasp import GraspPlan
 STEP_UNITS = TELEOP_KEYS["q"].value  # 3 units per key repeat
 PS_SPEED = TELEOP_KEYS["z"].value  # 30
 CLOSE_DISTANCE_M = 0.006  # the palm is "in place" this close to its planned position
+CLOSES_BEFORE_ARRIVAL_S = 0.1  # at the latest, closing starts this long before the arrival
 
 
 class ScriptedExpert:
@@ -64,7 +65,7 @@ class ScriptedExpert:
         fe_error = self.fe_goal - self.fe_ref
         if abs(fe_error) >= STEP_UNITS / 2 and self._key():
             self.fe_ref += float(np.sign(fe_error) * min(STEP_UNITS, abs(fe_error)))
-        arrived = sim.time >= sim.user.arrival_time - 0.1
+        arrived = sim.time >= sim.user.arrival_time - CLOSES_BEFORE_ARRIVAL_S
         near = np.linalg.norm(sim.palm_centre - self.plan.palm_target) < CLOSE_DISTANCE_M
         if not self.closing and (arrived or near):
             self.closing = True

@@ -18,23 +18,27 @@ command that brings the hand back on course.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from ..device import WRIST_FE, WRIST_PS, WRIST_PS_DEG_PER_S_PER_UNIT, WRIST_PS_RANGE_DEG
+from .expert import CLOSES_BEFORE_ARRIVAL_S
 
 WINDOW_S = (0.15, 0.5)  # how long the disturbance lasts: a 13-45° wrong turn of P/S at full speed
 FE_OFFSET_UNITS = 15.0  # F/E is pushed up to this far off the expert's set-point
 LATEST_END_BEFORE_ARRIVAL_S = 1.0  # the expert has a second left to correct before contact
 HAND_DELAY_S = (0.2, 1.0)  # how long the hand stays open once the expert closes
-EXPERT_CLOSES_BEFORE_ARRIVAL_S = 0.1  # `ScriptedExpert`: closing starts this long before arrival
 
 
 @dataclass(frozen=True)
 class WristPerturbation:
     """One window of disturbed wrist commands: P/S driven at `ps` (units) and F/E offset by
     `fe_offset` units from `start_s` for `duration_s`."""
+
+    LABEL: ClassVar[str] = "wrist_perturbation"  # its key in the demonstration's label
 
     start_s: float
     duration_s: float
@@ -88,13 +92,15 @@ class WristPerturbation:
 class HandDelay:
     """The hand held open until `release_s`: the expert starts closing `delay_s` earlier."""
 
+    LABEL: ClassVar[str] = "hand_delay"
+
     release_s: float
     delay_s: float
 
     @classmethod
     def draw(cls, rng: np.random.Generator, arrival_s: float) -> HandDelay:
         delay = float(rng.uniform(*HAND_DELAY_S))
-        return cls(release_s=arrival_s - EXPERT_CLOSES_BEFORE_ARRIVAL_S + delay, delay_s=delay)
+        return cls(release_s=arrival_s - CLOSES_BEFORE_ARRIVAL_S + delay, delay_s=delay)
 
     def executed(self, time_s: float, command: np.ndarray) -> np.ndarray:
         """`command` with the hand open before the release, unchanged after it."""
@@ -104,3 +110,12 @@ class HandDelay:
 
     def label(self) -> dict:
         return asdict(self)
+
+
+def executed(
+    perturbations: Sequence[WristPerturbation | HandDelay], time_s: float, command: np.ndarray
+) -> np.ndarray:
+    """The command the hand receives at `time_s` under all of a demonstration's disturbances."""
+    for perturbation in perturbations:
+        command = perturbation.executed(time_s, command)
+    return command
