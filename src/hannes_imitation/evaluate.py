@@ -40,6 +40,7 @@ from .errors import HannesError
 from .provenance import machine_label, policy_label
 
 DEFAULT_SEED = 1000
+# the policies by name; none of them looks at the palm camera
 BUILT_IN_POLICIES = ("expert", "replay", "naive", "wrong-wrist", "random")
 GROUND_TRUTH = "ground-truth"  # visual-servo:ground-truth servos on the simulation's true masks
 LIFT_OBSERVED_S = 2.0  # a trial ends this long into the user's lift when nothing was lifted
@@ -215,8 +216,16 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     from .sim.render import trial_panel, write_panels
 
     torch.set_num_threads(job.threads)
+    # the built-in policies never look at the palm camera: unless its frames are kept (a video,
+    # a trial store), their trials render none (outcomes unchanged, ~3x faster)
+    camera = job.policy not in BUILT_IN_POLICIES or bool(job.video or job.trial_store)
     scene = trial_scene(
-        job.scenario, job.object_name, job.seed, job.index, objects=file_objects(job.objects_file)
+        job.scenario,
+        job.object_name,
+        job.seed,
+        job.index,
+        objects=file_objects(job.objects_file),
+        camera=camera,
     )
     trial = SimTrial(
         scene, end_after_success_s=TAIL_AFTER_SUCCESS_S, lift_observed_s=LIFT_OBSERVED_S

@@ -59,8 +59,9 @@ class Plan:
 DEMO_PLAN = Plan(
     objects=("004_sugar_box", "013_apple", "017_orange", "061_foam_brick"),
     unseen=(),
-    demos_per_object=4,
-    overrides=("epochs=12",),
+    demos_per_object=6,
+    perturb_wrist=0.5,
+    overrides=("epochs=6", "obs_stride=4"),
     trials=2,
     seen_trials=2,
     baseline_trials=2,

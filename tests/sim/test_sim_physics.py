@@ -81,6 +81,20 @@ def test_a_hand_that_never_turns_its_wrist_fails_where_the_expert_lifts():
     assert naive <= expert - 3
 
 
+@pytest.mark.parametrize("policy", ["expert", "naive"])
+def test_trials_of_policies_that_never_look_are_the_same_without_the_camera(policy, tmp_path):
+    """Their trials render no palm frames unless frames are kept (here: a trial store): the
+    outcome, its timing and the wrist's judgement are those of the trial with the camera."""
+    case = ("shelf", "004_sugar_box", 0)
+    blind = run_trial(TrialJob(policy, *case, 1000))
+    seeing = run_trial(TrialJob(policy, *case, 1000, trial_store=str(tmp_path / "trials")))
+    assert list((tmp_path / "trials").iterdir())  # the store kept the rendered frames
+    for field in ("success", "sim_invalid", "success_time_s", "end"):
+        assert getattr(blind, field) == getattr(seeing, field)
+    for key in ("wrist_error_deg", "close_started_s", "final_close_s", "arrival_s"):
+        assert blind.extra[key] == seeing.extra[key]
+
+
 def test_eval_takes_user_objects_and_rejects_a_bad_file(tmp_path, capsys):
     objects = tmp_path / "objects.json"
     objects.write_text(

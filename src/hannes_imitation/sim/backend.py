@@ -19,7 +19,7 @@ from ..control.interfaces import ActionChunk, Frame, PolicyObservation, Prosthes
 from ..control.safety import PS_INDEX
 from ..control.session import Device, EnterEachTrial
 from ..control.teleop import KeyEvent, ScriptedKeys
-from ..device import DOFS, HAND, TELEOP_KEYS, TRIAL_START_KEY, KeyAction
+from ..device import CAMERA, DOFS, HAND, TELEOP_KEYS, TRIAL_START_KEY, KeyAction
 from ..errors import HannesError
 from ..tasks import STORED_SCENARIO
 from .collect import episode_seed
@@ -69,14 +69,17 @@ class SimProsthesis(Prosthesis):
 
 
 class SimCamera:
+    """The palm camera. A simulation built without its camera gives black frames, as a covered
+    lens would: for trials of policies that never look (the expert, naive), rendering would be
+    most of the trial's time for nothing, and their outcomes do not depend on it."""
+
     def __init__(self, world: SimWorld):
         self.world = world
+        self._covered = np.zeros(CAMERA.policy_shape, np.uint8)
 
     def read(self) -> Frame:
         obs = self.world.observation
-        if obs.image is None:
-            raise RuntimeError("the simulation was built without its camera")
-        return Frame(obs.time, obs.image, obs.raw_frame)
+        return Frame(obs.time, self._covered if obs.image is None else obs.image, obs.raw_frame)
 
 
 class SimClock:
