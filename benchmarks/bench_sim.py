@@ -52,9 +52,11 @@ def _frame_times(sim: GraspSim) -> list[float]:
     return times
 
 
-def _eval_speed(workers: int = 2) -> dict[str, float]:
-    """`hannes eval` as a user runs it (controller, safety filter, palm camera on): the naive
-    baseline on 12 trials that it fails, so that they run to the user's lift or the 10 s end.
+def _eval_speed(record: bool, workers: int = 2) -> dict[str, float]:
+    """`hannes eval` as a user runs it (controller, safety filter): the naive baseline on 12
+    trials that it fails, so that they run to the user's lift or the 10 s end. Not recording,
+    naive's trials render no palm frames (it never looks); recording (the default of `hannes
+    eval`) renders and stores them, as every trial of a policy that looks renders them.
     Trials/min, and the same normalized to ten-second trials."""
     with tempfile.TemporaryDirectory() as folder:
         t0 = time.perf_counter()
@@ -66,14 +68,15 @@ def _eval_speed(workers: int = 2) -> dict[str, float]:
             folder,
             workers=workers,
             videos=0,
-            record=False,
+            record=record,
             progress=False,
         )
         minutes = (time.perf_counter() - t0) / 60
     seconds = sum(t["timing"]["duration_s"] for t in report["trials"])
+    frames = "palm frames rendered and stored" if record else "no palm frames"
     return {
-        f"eval trials/min ({workers} workers)": len(report["trials"]) / minutes,
-        f"ten-second eval trials/min ({workers} workers)": seconds / 10 / minutes,
+        f"eval trials/min ({workers} workers, {frames})": len(report["trials"]) / minutes,
+        f"ten-second eval trials/min ({workers} workers, {frames})": seconds / 10 / minutes,
     }
 
 
@@ -104,7 +107,8 @@ def _timings() -> dict[str, float]:
         "palm frame ms (640x480 render + pipeline)": 1000 * float(np.median(raw_frames[5:])),
         "recorded episode s": episode_s,
         "episodes/min/core": 60 / episode_s,
-        **_eval_speed(),
+        **_eval_speed(record=False),
+        **_eval_speed(record=True),
     }
 
 
@@ -136,14 +140,13 @@ def main() -> None:
     for scenario, obj, index, success, sim_invalid in results:
         if sim_invalid:
             invalid.append(f"{scenario}/{obj}/{index}: {sim_invalid}")
-        else:
-            table[(scenario, obj)].append(success)
+        table[(scenario, obj)].append(success and not sim_invalid)
     lines = [
         f"# Simulation benchmark ({platform.processor() or platform.machine()}, "
         f"{time.strftime('%Y-%m-%d')})",
         "",
         f"Scripted expert, {args.seeds} seeds per scenario x object; trials flagged "
-        "`sim_invalid` are left out of the rates.",
+        "`sim_invalid` count as failures.",
         "",
         "| object | " + " | ".join(SCENARIOS) + " |",
         "|---|" + "---|" * len(SCENARIOS),
