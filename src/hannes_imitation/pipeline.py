@@ -59,12 +59,12 @@ class Plan:
 DEMO_PLAN = Plan(
     objects=("004_sugar_box", "013_apple", "017_orange", "061_foam_brick"),
     unseen=(),
-    demos_per_object=6,
+    demos_per_object=8,
     perturb_wrist=0.5,
-    overrides=("epochs=6", "obs_stride=4"),
-    trials=2,
-    seen_trials=2,
-    baseline_trials=2,
+    overrides=("epochs=7", "obs_stride=4"),
+    trials=3,
+    seen_trials=3,
+    baseline_trials=3,
     visual_servo=False,
 )
 
