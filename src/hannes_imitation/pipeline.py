@@ -61,7 +61,7 @@ DEMO_PLAN = Plan(
     unseen=(),
     demos_per_object=8,
     perturb_wrist=0.5,
-    overrides=("epochs=7", "obs_stride=4"),
+    overrides=("epochs=7", "obs_stride=4", "batch_size=32"),
     trials=3,
     seen_trials=3,
     baseline_trials=3,
