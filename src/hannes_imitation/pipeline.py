@@ -61,7 +61,7 @@ DEMO_PLAN = Plan(
     unseen=(),
     demos_per_object=8,
     perturb_wrist=0.5,
-    overrides=("epochs=7", "obs_stride=4", "batch_size=32"),
+    overrides=("epochs=4", "obs_stride=4", "batch_size=16"),
     trials=3,
     seen_trials=3,
     baseline_trials=3,
