@@ -60,7 +60,7 @@ DEMO_PLAN = Plan(
     objects=("004_sugar_box", "013_apple", "017_orange", "061_foam_brick"),
     unseen=(),
     demos_per_object=8,
-    perturb_wrist=0.5,
+    perturb_wrist=1.0,
     overrides=("epochs=4", "obs_stride=4", "batch_size=16"),
     trials=3,
     seen_trials=3,
