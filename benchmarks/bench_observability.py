@@ -43,10 +43,10 @@ from hannes_imitation.tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
 FLAT_STD = 10.0
 NEAR_M = 0.10
 FAR_M = 0.35  # frames farther than this are left out of the probe's data
-TRAIN_SEEDS, TEST_SEEDS = (0, 1, 2), (100, 101)
-PROBE_INPUT = (64, 48)  # the policy frame halved: enough for a probe, fast on CPU
+TRAIN_SCENES, TEST_SEEDS = 6, (100, 101)  # training scenes per seen object: seeds 0..N-1
+PROBE_INPUTS = {"64x48": (64, 48), "128x96": (128, 96)}  # (w, h): half or all of the policy frame
 PAIR_LAG = 4  # control periods between the probe's two frames (0.2 s: `obs_stride=4`)
-TRAIN_STEPS = 3000  # fixed, so that the machine's load does not set the probe's training
+TRAIN_STEPS = 6000  # fixed, so that the machine's load does not set the probe's training
 
 
 def palm_object_distance(sim: GraspSim) -> float:
@@ -78,11 +78,12 @@ def approach(scenario: str, object_name: str, seed: int):
 
 
 def collect(args) -> None:
-    data = {"train": ([], []), "test": ([], [])}
+    """Expert approaches of every object and scenario -> policy frames with their distances."""
+    data = {"train": ([], [], []), "test": ([], [], [])}
     closing_std = []
     t0 = time.perf_counter()
     for split, objects, seeds in (
-        ("train", SEEN_OBJECTS, TRAIN_SEEDS),
+        ("train", SEEN_OBJECTS, range(args.train_scenes)),
         ("test", UNSEEN_OBJECTS, TEST_SEEDS),
     ):
         for scenario in SCENARIOS:
@@ -91,47 +92,65 @@ def collect(args) -> None:
                     frames, dist = approach(scenario, name, episode_seed(0, scenario, name, k))
                     grey = cv2.cvtColor(frames[-1], cv2.COLOR_RGB2GRAY)
                     closing_std.append((scenario, name, k, float(grey.std()), float(dist[-1])))
-                    keep = dist < FAR_M
-                    data[split][0].append(frame_pairs(frames)[keep])
-                    data[split][1].append(dist[keep])
+                    episode = len(data[split][0])
+                    data[split][0].append(frames)
+                    data[split][1].append(dist)
+                    data[split][2].append(np.full(len(dist), episode))
     arrays = {
-        f"{xy}_{split}": np.concatenate(data[split][i])
+        f"{key}_{split}": np.concatenate(data[split][i])
         for split in data
-        for i, xy in enumerate("xy")
+        for i, key in enumerate(("frames", "distance", "episode"))
     }
-    np.savez(args.frames, **arrays, closing=json.dumps(closing_std), label=args.label)
+    np.savez(
+        args.frames,
+        **arrays,
+        closing=json.dumps(closing_std),
+        label=args.label,
+        train_scenes=args.train_scenes,
+    )
     print(f"collected in {time.perf_counter() - t0:.0f} s")
     probe(args)
 
 
-def frame_pairs(frames: np.ndarray) -> np.ndarray:
-    """(T, 2, h, w, 3) probe-sized frames: each step's frame PAIR_LAG steps earlier (the first
-    frame where the approach is younger) and its own."""
-    small = np.stack([cv2.resize(f, PROBE_INPUT, interpolation=cv2.INTER_AREA) for f in frames])
-    earlier = np.maximum(np.arange(len(small)) - PAIR_LAG, 0)
+def frame_pairs(frames: np.ndarray, episode: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(T, 2, h, w, 3) probe-sized frames: each step's frame PAIR_LAG steps earlier in its own
+    episode (its first frame where the approach is younger) and its own."""
+    small = np.stack([cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames])
+    steps = np.arange(len(small))
+    first = np.searchsorted(episode, episode)  # episodes are stored one after another
+    earlier = np.maximum(steps - PAIR_LAG, first)
     return np.stack([small[earlier], small], axis=1)
 
 
 def probe(args) -> None:
     """Train and test the probe on collected frames; write the result JSON."""
     saved = np.load(args.frames)
-    x_train, y_train, x_test, y_test = (
-        saved[k] for k in ("x_train", "y_train", "x_test", "y_test")
-    )
+    size = PROBE_INPUTS[args.input]
+    split = {}
+    for name in ("train", "test"):
+        distance, episode = saved[f"distance_{name}"], saved[f"episode_{name}"]
+        keep = distance < FAR_M
+        pairs = frame_pairs(saved[f"frames_{name}"], episode, size)[keep]
+        split[name] = pairs, distance[keep]
+    (x_train, y_train), (x_test, y_test) = split["train"], split["test"]
     closing_std = json.loads(str(saved["closing"]))
     started = time.perf_counter()
-    predicted = train_probe(x_train, y_train, x_test, args.train_steps)
+    predicted, fitted = train_probe(x_train, y_train, x_test, args.train_steps)
     seconds = time.perf_counter() - started
     error = np.abs(predicted - y_test)
     near = y_test < NEAR_M
+    fit_error = np.abs(fitted - y_train)[y_train < NEAR_M]
     stds = np.array([c[3] for c in closing_std])
     result = {
         "label": str(saved["label"]),
+        "input": args.input,
+        "train_scenes": int(saved["train_scenes"]),
         "frames": {"train": len(y_train), "test": len(y_test)},
         "train_steps": args.train_steps,
         "train_seconds": round(seconds, 1),
         "probe_median_error_m_near": float(np.median(error[near])),
         "probe_median_error_m_far": float(np.median(error[~near])),
+        "probe_fit_error_m_near": float(np.median(fit_error)),
         "test_distance": y_test.tolist(),
         "test_predicted": predicted.tolist(),
         "flat_fraction": float(np.mean(stds < FLAT_STD)),
@@ -149,7 +168,12 @@ def _probe() -> nn.Module:
         layers += [nn.Conv2d(c, out, 3, stride=2, padding=1), nn.BatchNorm2d(out), nn.ReLU()]
         c = out
     return nn.Sequential(
-        *layers, nn.Flatten(), nn.Linear(64 * 3 * 4, 64), nn.ReLU(), nn.Linear(64, 1)
+        *layers,
+        nn.AdaptiveAvgPool2d((3, 4)),  # the same head for either input size
+        nn.Flatten(),
+        nn.Linear(64 * 3 * 4, 64),
+        nn.ReLU(),
+        nn.Linear(64, 1),
     )
 
 
@@ -160,30 +184,37 @@ def _tensor(pairs: np.ndarray) -> torch.Tensor:
     return x.float() / 255 - 0.5
 
 
-def train_probe(x_train, y_train, x_test, steps: int) -> np.ndarray:
+def _predict(model: nn.Module, pairs: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        chunks = [model(_tensor(pairs[i : i + 256])) for i in range(0, len(pairs), 256)]
+    return np.exp(torch.cat(chunks).squeeze(1).numpy())
+
+
+def train_probe(x_train, y_train, x_test, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Train on log distance (every centimetre near contact counts as much as ten far away) for
-    `steps` batches, then predict the test frames' distances (m)."""
+    `steps` batches with a cosine-decayed rate; returns the distances (m) it predicts for the
+    test frames and for its own training frames (how well it fits: is it data or capacity?)."""
     torch.manual_seed(0)
     torch.set_num_threads(1)
     model = _probe()
     optimiser = torch.optim.AdamW(model.parameters(), 2e-3, weight_decay=1e-4)
-    x, y = _tensor(x_train), torch.from_numpy(np.log(np.clip(y_train, 0.002, None))).float()
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, steps)
+    y = torch.from_numpy(np.log(np.clip(y_train, 0.002, None))).float()
     rng = np.random.default_rng(0)
     t0 = time.perf_counter()
     for _ in range(steps):
-        batch = torch.from_numpy(rng.integers(0, len(x), 64))
-        images = x[batch]
+        batch = rng.integers(0, len(x_train), 64)
+        images = _tensor(x_train[batch])
         if rng.random() < 0.5:  # mirror: the distance does not depend on left and right
             images = images.flip(3)
         loss = nn.functional.smooth_l1_loss(model(images).squeeze(1), y[batch], beta=0.1)
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
+        schedule.step()
     print(f"probe: {steps} steps in {time.perf_counter() - t0:.0f} s, last loss {loss.item():.3f}")
     model.eval()
-    with torch.no_grad():
-        out = torch.cat([model(chunk) for chunk in _tensor(x_test).split(256)])
-    return np.exp(out.squeeze(1).numpy())
+    return _predict(model, x_test), _predict(model, x_train)
 
 
 def report(args) -> None:
@@ -210,28 +241,34 @@ def report(args) -> None:
     plot = Path(args.plot)
     plot.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(plot, dpi=110)
-    steps = "/".join(sorted({str(run["train_steps"]) for run in runs}))  # as the runs trained
+
+    def as_trained(key: str, default: object) -> str:  # what the runs did, not the defaults
+        return "/".join(sorted({str(run.get(key, default)) for run in runs}))
+
     lines = [
         "# Observability: palm-to-object distance from palm frames",
         "",
-        f"A probe CNN (4 conv layers; input: two 64x48 palm frames {PAIR_LAG} control periods",
-        f"apart) trained for {steps} steps on one CPU core on the expert's approaches to the",
-        f"15 seen objects (seeds {TRAIN_SEEDS[0]}-{TRAIN_SEEDS[-1]}), tested on the 5 unseen",
-        "objects in held-out scenes (seeds 100-101: other poses, lighting, colours, paths), all",
-        "three scenarios. Distance: from the palm's surface (where the camera sits) to the nearest",
+        f"A probe CNN (4 conv layers; input: two {as_trained('input', '64x48')} palm frames",
+        f"{PAIR_LAG} control periods apart) trained for {as_trained('train_steps', TRAIN_STEPS)}",
+        "steps on one CPU core on the expert's approaches to the 15 seen objects",
+        f"({as_trained('train_scenes', 3)} scenes each: seeds 0-N), tested on the 5 unseen objects",
+        "in held-out scenes (seeds 100-101: other poses, lighting, colours, paths), all three",
+        "scenarios. Distance: from the palm's surface (where the camera sits) to the nearest",
         "collision surface of the object (`mj_geomDistance`). Flat frames: grey-level std < 10 of",
         "the 96x128 policy frame at the step where the scripted expert starts closing, over all 20",
-        f"objects x 3 scenarios (seeds {TRAIN_SEEDS[0]}-{TRAIN_SEEDS[-1]} of the seen, 100-101 of",
-        "the unseen objects).",
+        "objects x 3 scenarios (the training scenes of the seen, 100-101 of the unseen objects).",
+        "The fit column is the probe's error on its own training frames below 10 cm: far below",
+        "the test error, the probe lacks data or variety; near it, capacity or information.",
         "",
-        "| simulation | probe median error, last 10 cm | 10-35 cm | flat frames at closing |"
-        " closing-frame grey std (mean / lowest tenth) | test frames |",
-        "|---|---|---|---|---|---|",
+        "| simulation | probe median error, last 10 cm | 10-35 cm | fit, last 10 cm |"
+        " flat frames at closing | closing-frame grey std (mean / lowest tenth) | test frames |",
+        "|---|---|---|---|---|---|---|",
     ]
     for run in runs:
         lines.append(
             f"| {run['label']} | **{100 * run['probe_median_error_m_near']:.2f} cm** | "
             f"{100 * run['probe_median_error_m_far']:.2f} cm | "
+            f"{100 * run.get('probe_fit_error_m_near', float('nan')):.2f} cm | "
             f"**{100 * run['flat_fraction']:.0f} %** | "
             f"{run['closing_std_mean']:.1f} / {run['closing_std_p10']:.1f} | "
             f"{run['frames']['test']} |"
@@ -247,11 +284,13 @@ def main() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     c = sub.add_parser("collect", help="expert approaches -> frames (.npz), then the probe")
     c.add_argument("--label", default="new")
+    c.add_argument("--train-scenes", type=int, default=TRAIN_SCENES, help="per seen object")
     p = sub.add_parser("probe", help="the probe alone, on frames collected before")
     for command in (c, p):
         command.add_argument("--frames", required=True, help="the .npz of collected frames")
         command.add_argument("--out", required=True, help="the result JSON")
         command.add_argument("--train-steps", type=int, default=TRAIN_STEPS)
+        command.add_argument("--input", choices=PROBE_INPUTS, default="64x48")
     r = sub.add_parser("report")
     r.add_argument("runs", nargs="+")
     r.add_argument("--out", default="benchmarks/results/observability.md")

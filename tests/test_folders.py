@@ -1,6 +1,10 @@
 import pytest
 
-from hannes_imitation.folders import write_folder_atomically
+from hannes_imitation.folders import (
+    file_written_atomically,
+    write_folder_atomically,
+    write_text_atomically,
+)
 
 
 def test_a_folder_is_replaced_whole_and_kept_files_carry_over(tmp_path):
@@ -29,3 +33,16 @@ def test_a_failed_write_leaves_the_old_folder_and_a_file_can_be_replaced(tmp_pat
         folder.mkdir()
     assert path.is_dir()
     assert [p.name for p in tmp_path.iterdir()] == ["artefact"]
+
+
+def test_a_file_is_replaced_whole_and_a_failed_write_keeps_the_old_one(tmp_path):
+    path = tmp_path / "sub" / "state.pt"
+    write_text_atomically(path, "old")
+    with pytest.raises(RuntimeError), file_written_atomically(path) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("killed half way")
+    assert path.read_text() == "old"
+    with file_written_atomically(path) as tmp:
+        tmp.write_bytes(b"new")
+    assert path.read_text() == "new"
+    assert [p.name for p in path.parent.iterdir()] == ["state.pt"]  # no temporary left

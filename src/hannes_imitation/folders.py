@@ -19,13 +19,25 @@ def staging_path(path: Path, what: str) -> Path:
     return staging
 
 
-def write_text_atomically(path: str | Path, text: str) -> None:
-    """Write a text file whole or not at all: into a hidden sibling, then renamed over `path`."""
+@contextmanager
+def file_written_atomically(path: str | Path) -> Iterator[Path]:
+    """A hidden sibling of `path` for the block to write; renamed over `path` when the block
+    ends, deleted if it raises, so `path` is the old file or the new one, whole."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
+    try:
+        yield tmp
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
+
+
+def write_text_atomically(path: str | Path, text: str) -> None:
+    """Write a text file whole or not at all."""
+    with file_written_atomically(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
 
 
 def replace_with(staging: Path, path: Path) -> None:

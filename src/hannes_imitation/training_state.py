@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .folders import file_written_atomically
+
 
 def process_seed(seed: int, rank: int, epoch: int) -> int:
     """The RNG seed of process `rank` > 0 (the main process keeps the run's own stream)."""
@@ -56,9 +58,8 @@ def save_state(path: Path, policy, optimizer, lr_schedule, ema, result, rngs: li
         "history": result.history,
         "best": result.best_val_action_error,
     }
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    with file_written_atomically(path) as tmp:
+        torch.save(state, tmp)
 
 
 def load_state(path: Path, policy, optimizer, lr_schedule, ema, accelerator, seed: int) -> dict:

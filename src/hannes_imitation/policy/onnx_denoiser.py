@@ -13,7 +13,6 @@ import copy
 import hashlib
 import importlib.util
 import json
-import os
 import tempfile
 import warnings
 from pathlib import Path
@@ -23,6 +22,7 @@ import torch
 from torch import nn
 
 from ..errors import HannesError
+from ..folders import file_written_atomically
 from .cache import cache_dir
 from .diffusion import DiffusionPolicy
 from .fused_denoiser import FusedDenoiser
@@ -112,9 +112,8 @@ def export_denoiser(policy: DiffusionPolicy, plan: SamplerPlan, path: str | Path
     path = Path(path)
     policy = on_cpu(policy)
     config = policy.config
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     batch = torch.export.Dim("batch", min=1, max=1024)
-    with torch.no_grad():
+    with torch.no_grad(), file_written_atomically(path) as tmp:  # readers see no half graph
         export_graph(
             DenoiserGraph(policy, plan).eval(),
             (
@@ -127,7 +126,6 @@ def export_denoiser(policy: DiffusionPolicy, plan: SamplerPlan, path: str | Path
             ["chunk"],
             {"features": {0: batch}, "encoders": {0: batch}, "noise": {1: batch}},
         )
-    tmp.replace(path)  # atomic: a concurrent reader sees no half-written graph
     return path
 
 
