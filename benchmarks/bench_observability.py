@@ -135,11 +135,13 @@ def probe(args) -> None:
     (x_train, y_train), (x_test, y_test) = split["train"], split["test"]
     closing_std = json.loads(str(saved["closing"]))
     started = time.perf_counter()
-    predicted, fitted = train_probe(x_train, y_train, x_test, args.train_steps)
+    model = train_probe(x_train, y_train, args.train_steps)
     seconds = time.perf_counter() - started
+    predicted = _predict(model, x_test)
     error = np.abs(predicted - y_test)
     near = y_test < NEAR_M
-    fit_error = np.abs(fitted - y_train)[y_train < NEAR_M]
+    near_train = y_train < NEAR_M  # how well it fits its own frames: is it data or capacity?
+    fit_error = np.abs(_predict(model, x_train[near_train]) - y_train[near_train])
     stds = np.array([c[3] for c in closing_std])
     result = {
         "label": str(saved["label"]),
@@ -185,15 +187,15 @@ def _tensor(pairs: np.ndarray) -> torch.Tensor:
 
 
 def _predict(model: nn.Module, pairs: np.ndarray) -> np.ndarray:
+    """The distances (m) the probe reads from frame pairs."""
     with torch.no_grad():
         chunks = [model(_tensor(pairs[i : i + 256])) for i in range(0, len(pairs), 256)]
     return np.exp(torch.cat(chunks).squeeze(1).numpy())
 
 
-def train_probe(x_train, y_train, x_test, steps: int) -> tuple[np.ndarray, np.ndarray]:
+def train_probe(x_train, y_train, steps: int) -> nn.Module:
     """Train on log distance (every centimetre near contact counts as much as ten far away) for
-    `steps` batches with a cosine-decayed rate; returns the distances (m) it predicts for the
-    test frames and for its own training frames (how well it fits: is it data or capacity?)."""
+    `steps` batches with a cosine-decayed rate; returns the probe in eval mode."""
     torch.manual_seed(0)
     torch.set_num_threads(1)
     model = _probe()
@@ -213,8 +215,7 @@ def train_probe(x_train, y_train, x_test, steps: int) -> tuple[np.ndarray, np.nd
         optimiser.step()
         schedule.step()
     print(f"probe: {steps} steps in {time.perf_counter() - t0:.0f} s, last loss {loss.item():.3f}")
-    model.eval()
-    return _predict(model, x_test), _predict(model, x_train)
+    return model.eval()
 
 
 def report(args) -> None:
