@@ -35,6 +35,7 @@ import numpy as np
 
 from hannes_imitation.data.store import DatasetStore, building_store
 from hannes_imitation.evaluate import evaluate
+from hannes_imitation.folders import file_written_atomically, write_text_atomically
 from hannes_imitation.policy.checkpoint import load_policy, save_policy
 from hannes_imitation.policy.config import preset
 from hannes_imitation.provenance import machine_label
@@ -197,9 +198,8 @@ def held_out_demos(out: Path) -> dict[str, np.ndarray]:
             ):
                 parts[key].append(value)
         arrays = {k: np.concatenate(v) for k, v in parts.items()}
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
+        with file_written_atomically(path) as tmp, tmp.open("wb") as file:
+            np.savez_compressed(file, **arrays)
     return dict(np.load(path))
 
 
@@ -392,9 +392,7 @@ def run_variant(variant: Variant, store: Path, out: Path, workers: int) -> dict:
         result["offline"] = offline(policy, held_out_demos(out))
         result["closed_loop"] = closed_loop(str(checkpoint), folder, workers)
     result["machine"] = machine_label()
-    tmp = result_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(result, indent=2))
-    tmp.replace(result_path)
+    write_text_atomically(result_path, json.dumps(result, indent=2))
     return result
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from hannes_imitation.device import CONTROL_PERIOD_S, DOFS, WRIST_PS, wrist_ps_after
 from hannes_imitation.evaluate import PS_TURNS, format_rate
+from hannes_imitation.folders import write_text_atomically
 from hannes_imitation.provenance import caption_figure, machine_label
 
 ARRIVED_M = 0.005  # the held-out demos' arrival: the forearm within 5 mm of the grasp pose
@@ -249,6 +250,4 @@ def write_report(out: Path, page: Path, variants) -> None:
                 _plot_ps(traces[name], name, images / figure)
                 lines += [f"![{name}: P/S in closed loop](images/{figure})", ""]
     kept = page.read_text().split(GENERATED)[0] if page.exists() else "# Ablations\n\n"
-    tmp = page.with_suffix(".tmp")
-    tmp.write_text(kept + "\n".join(lines))
-    tmp.replace(page)
+    write_text_atomically(page, kept + "\n".join(lines))
