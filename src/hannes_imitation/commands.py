@@ -165,6 +165,8 @@ def _cmd_reproduce(args) -> int:
         demos_per_object=args.demos_per_object,
         perturb_wrist=args.perturb_wrist,
         perturb_hand=args.perturb_hand,
+        random_shapes=args.random_shapes,
+        shape_demos=args.shape_demos,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
         policy=not args.baselines_only,
@@ -174,6 +176,8 @@ def _cmd_reproduce(args) -> int:
     )
     if min(plan.trials, plan.seen_trials, plan.baseline_trials, plan.demos_per_object) < 1:
         raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
+    if plan.random_shapes < 0 or plan.shape_demos < 1:
+        raise HannesError("--random-shapes must be 0 or more and --shape-demos at least 1")
     if plan.objects_file:  # a bad file is refused now, not after an hour of collection
         from .sim.objects import load_objects_file
 
@@ -200,6 +204,17 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
     reproduce.add_argument("--set", action="append", metavar="KEY=VALUE", help="training config")
     reproduce.add_argument("--demos-per-object", type=int, default=10)
     add_perturb_args(reproduce)
+    reproduce.add_argument(
+        "--random-shapes",
+        type=int,
+        default=0,
+        metavar="COUNT",
+        help="random primitives whose expert demos join the training store (default 0: the "
+        "paper's 15 objects only); evaluations stay on the paper's objects",
+    )
+    reproduce.add_argument(
+        "--shape-demos", type=int, default=1, help="demos per random shape and scenario"
+    )
     reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
     reproduce.add_argument(
         "--seen-trials", type=int, default=None, help="on the seen objects (default: --trials)"

@@ -40,6 +40,10 @@ class Plan:
     # shares of the demos collected as recovery demonstrations (`sim/perturbation.py`)
     perturb_wrist: float = 0.0
     perturb_hand: float = 0.0
+    # random primitives (`sim/random_objects.py`) whose expert demos join the training store,
+    # `shape_demos` per shape and scenario: more shapes than the paper's 15 to learn closing from
+    random_shapes: int = 0
+    shape_demos: int = 1
     preset: str = "cpu-small"
     overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
     trials: int = 10  # closed-loop trials per object and scenario for the policies (unseen)
@@ -128,11 +132,12 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             perturb_hand=plan.perturb_hand,
         ),
     )
+    training_store = _with_random_shapes(plan, stages, store) if plan.random_shapes else store
     config = preset(plan.preset).with_overrides(list(plan.overrides))
 
     def train_or_resume() -> None:
         resume = (run / "config.json").exists()
-        train(None if resume else store, run, None if resume else config, resume=resume)
+        train(None if resume else training_store, run, None if resume else config, resume=resume)
 
     evaluations = {}
     if plan.policy:
@@ -140,7 +145,7 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
         stages.run(
             "validate",
             out / "validate" / "errors.json",
-            lambda: validate(checkpoint, store, out / "validate"),
+            lambda: validate(checkpoint, training_store, out / "validate"),
         )
         evaluations["policy_seen"] = (str(checkpoint), plan.objects, plan.seen_trials)
         evaluations["policy_unseen"] = (str(checkpoint), plan.unseen, plan.trials)
@@ -182,6 +187,37 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             ),
         )
     return {"out": out, "timings": stages.timings}
+
+
+def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
+    """Collect the plan's random shapes (same scenarios and recovery shares as the paper's
+    objects) and join them after the paper's demos; returns the training store (offline validation reads
+    its held-out episodes). The closed-loop evaluations stay on the paper's objects."""
+    from .data.concat import concat_stores
+    from .sim.collect import collect
+    from .sim.random_objects import random_objects, write_random_objects
+
+    out = stages.out
+    shapes_file, shapes = out / "random_objects.json", out / "shapes.zarr"
+    training = out / "training.zarr"
+
+    def collect_shapes() -> None:
+        write_random_objects(plan.random_shapes, plan.seed, shapes_file)
+        collect(
+            plan.scenarios,
+            [o["name"] for o in random_objects(plan.random_shapes, plan.seed)],
+            plan.shape_demos,
+            shapes,
+            workers=plan.workers,
+            seed=plan.seed,
+            objects_file=shapes_file,
+            perturb_wrist=plan.perturb_wrist,
+            perturb_hand=plan.perturb_hand,
+        )
+
+    stages.run("collect shapes", shapes, collect_shapes)
+    stages.run("join shapes", training, lambda: concat_stores([store, shapes], training))
+    return training
 
 
 def _mark(work: Callable[[], object], run: Path) -> None:

@@ -332,6 +332,12 @@ def _design(plan: dict) -> str:
         if plan.get(key)
     ]
     recovery = f"; recovery demonstrations: {', '.join(shares)}" if shares else ""
+    if plan.get("random_shapes"):
+        recovery += (
+            f"; joined for training only: {plan['random_shapes']} random shapes x "
+            f"{plan.get('shape_demos', 1)} per scenario (`sim/random_objects.py`, seed "
+            f"{plan.get('seed', 0)}), so the policy rows are not the paper's design"
+        )
     return (
         f"Dataset: simulated expert demonstrations, {len(plan['scenarios'])} scenarios x "
         f"{len(plan['objects'])} objects x {plan['demos_per_object']} (failed or sim_invalid "

@@ -73,3 +73,21 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
     assert "User objects nobody trained on" in text
     assert re.search(r"\| soap_bar \| [01]/1 \|", text)  # one trial, no paper column
+
+
+def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path):
+    out = tmp_path / "reproduce"
+    plan = replace(TINY, perturb_hand=0.0, random_shapes=2)
+    run_pipeline(plan, out)
+    paper, shapes = DatasetStore(out / "dataset.zarr"), DatasetStore(out / "shapes.zarr")
+    training = DatasetStore(out / "training.zarr")
+    assert {label["object"] for label in paper.labels} == {"013_apple"}
+    assert {label["object"] for label in shapes.labels} <= {"random_0_000", "random_0_001"}
+    assert shapes.n_episodes >= 1  # the expert lifts most random shapes
+    assert training.n_episodes == paper.n_episodes + shapes.n_episodes
+    assert [label["object"] for label in training.labels[: paper.n_episodes]] == ["013_apple"] * 3
+    assert json.loads((out / "run" / "run.json").read_text())["dataset"].endswith("training.zarr")
+    trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
+    assert {trial["object_name"] for trial in trials} == {"013_apple"}
+    text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
+    assert "2 random shapes x 1 per scenario" in text
