@@ -38,6 +38,7 @@ from torch import nn
 from hannes_imitation.sim.collect import episode_seed
 from hannes_imitation.sim.env import GraspSim
 from hannes_imitation.sim.expert import ScriptedExpert
+from hannes_imitation.sim.objects import load_objects_file
 from hannes_imitation.tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
 
 FLAT_STD = 10.0
@@ -47,6 +48,7 @@ TRAIN_SCENES, TEST_SEEDS = 6, (100, 101)  # training scenes per seen object: see
 PROBE_INPUTS = {"64x48": (64, 48), "128x96": (128, 96)}  # (w, h): half or all of the policy frame
 PAIR_LAG = 4  # control periods between the probe's two frames (0.2 s: `obs_stride=4`)
 TRAIN_STEPS = 6000  # fixed, so that the machine's load does not set the probe's training
+FRAME_KEYS = ("frames", "distance", "episode")
 
 
 def palm_object_distance(sim: GraspSim) -> float:
@@ -58,9 +60,10 @@ def palm_object_distance(sim: GraspSim) -> float:
     return min(mujoco.mj_geomDistance(m, d, palm, g, 1.0, fromto) for g in geoms)
 
 
-def approach(scenario: str, object_name: str, seed: int):
-    """Policy frames and palm-object distances of an expert trial up to its closing step."""
-    sim = GraspSim(scenario, object_name, seed)
+def approach(scenario: str, object_name: str, seed: int, objects=None):
+    """Policy frames and palm-object distances of an expert trial up to its closing step
+    (`objects`: user objects by name, as `load_objects_file` reads them)."""
+    sim = GraspSim(scenario, object_name, seed, objects=objects)
     if hasattr(ScriptedExpert, "for_trial"):
         expert = ScriptedExpert.for_trial(sim, seed)
     else:  # the old simulation's source tree, measured for comparison, predates for_trial
@@ -99,7 +102,7 @@ def collect(args) -> None:
     arrays = {
         f"{key}_{split}": np.concatenate(data[split][i])
         for split in data
-        for i, key in enumerate(("frames", "distance", "episode"))
+        for i, key in enumerate(FRAME_KEYS)
     }
     np.savez(
         args.frames,
@@ -110,6 +113,45 @@ def collect(args) -> None:
     )
     print(f"collected in {time.perf_counter() - t0:.0f} s")
     probe(args)
+
+
+def collect_shapes(args) -> None:
+    """Expert approaches to the objects of an objects file (random shapes), for training only:
+    more seen shapes for the probe to read distance from, in the same scenes' variety."""
+    objects = load_objects_file(args.objects_file)
+    frames, distances, episodes = [], [], []
+    t0 = time.perf_counter()
+    for scenario in SCENARIOS:
+        for name in objects:
+            for k in range(args.scenes):
+                seed = episode_seed(0, scenario, name, k)
+                images, dist = approach(scenario, name, seed, objects)
+                episodes.append(np.full(len(dist), len(frames)))
+                frames.append(images)
+                distances.append(dist)
+    np.savez(
+        args.frames,
+        frames_train=np.concatenate(frames),
+        distance_train=np.concatenate(distances),
+        episode_train=np.concatenate(episodes),
+        shapes=len(objects),
+        printed=sum(obj.print_look is not None for obj in objects.values()),
+        scenes=args.scenes,
+    )
+    print(f"collected {len(frames)} approaches in {time.perf_counter() - t0:.0f} s")
+
+
+def training_frames(saved, extra: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The training frames, distances and episode ids of a collection and of the shape
+    collections joined after it (their episodes renumbered to follow its own)."""
+    parts = [saved] + [np.load(path) for path in extra]
+    frames, distances, episodes, offset = [], [], [], 0
+    for part in parts:
+        frames.append(part["frames_train"])
+        distances.append(part["distance_train"])
+        episodes.append(part["episode_train"] + offset)
+        offset = episodes[-1].max() + 1
+    return np.concatenate(frames), np.concatenate(distances), np.concatenate(episodes)
 
 
 def frame_pairs(frames: np.ndarray, episode: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -128,10 +170,12 @@ def probe(args) -> None:
     size = PROBE_INPUTS[args.input]
     split = {}
     for name in ("train", "test"):
-        distance, episode = saved[f"distance_{name}"], saved[f"episode_{name}"]
+        if name == "train":
+            frames, distance, episode = training_frames(saved, args.extra_train)
+        else:
+            frames, distance, episode = (saved[f"{key}_test"] for key in FRAME_KEYS)
         keep = distance < FAR_M
-        pairs = frame_pairs(saved[f"frames_{name}"], episode, size)[keep]
-        split[name] = pairs, distance[keep]
+        split[name] = frame_pairs(frames, episode, size)[keep], distance[keep]
     (x_train, y_train), (x_test, y_test) = split["train"], split["test"]
     closing_std = json.loads(str(saved["closing"]))
     started = time.perf_counter()
@@ -147,6 +191,8 @@ def probe(args) -> None:
         "label": str(saved["label"]),
         "input": args.input,
         "train_scenes": int(saved["train_scenes"]),
+        "train_shapes": sum(int(np.load(path)["shapes"]) for path in args.extra_train),
+        "train_shapes_printed": sum(int(np.load(path)["printed"]) for path in args.extra_train),
         "frames": {"train": len(y_train), "test": len(y_test)},
         "train_steps": args.train_steps,
         "train_seconds": round(seconds, 1),
@@ -218,6 +264,21 @@ def train_probe(x_train, y_train, steps: int) -> nn.Module:
     return model.eval()
 
 
+def _shapes(run: dict) -> str:
+    """The random shapes a run trained on, e.g. "45 printed"."""
+    shapes, printed = run.get("train_shapes", 0), run.get("train_shapes_printed", 0)
+    if not shapes:
+        return "none"
+    return {0: f"{shapes} plain", shapes: f"{shapes} printed"}.get(
+        printed, f"{shapes} ({printed} printed)"
+    )
+
+
+def _run_name(run: dict) -> str:
+    shapes = _shapes(run)
+    return run["label"] if shapes == "none" else f"{run['label']} + {shapes} shapes"
+
+
 def report(args) -> None:
     import matplotlib
 
@@ -234,7 +295,7 @@ def report(args) -> None:
             xlim=(0, 35),
             ylim=(0, 35),
             xlabel="true palm-object distance (cm)",
-            title=f"{run['label']}: median error {100 * run['probe_median_error_m_near']:.1f} cm"
+            title=f"{_run_name(run)}: median error {100 * run['probe_median_error_m_near']:.1f} cm"
             " below 10 cm",
         )
     np.atleast_1d(axes)[0].set_ylabel("probe's estimate (cm)")
@@ -261,13 +322,18 @@ def report(args) -> None:
         "The fit column is the probe's error on its own training frames below 10 cm: far below",
         "the test error, the probe lacks data or variety; near it, capacity or information.",
         "",
-        "| simulation | probe median error, last 10 cm | 10-35 cm | fit, last 10 cm |"
-        " flat frames at closing | closing-frame grey std (mean / lowest tenth) | test frames |",
-        "|---|---|---|---|---|---|---|",
+        "Random shapes: the objects of `hannes sim random-objects` added to the probe's training",
+        "(`shapes`, two scenes per shape and scenario; the test objects stay the unseen five).",
+        "",
+        "| simulation | random shapes in training | probe median error, last 10 cm | 10-35 cm |"
+        " fit, last 10 cm | flat frames at closing | closing-frame grey std (mean / lowest tenth)"
+        " | test frames |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for run in runs:
         lines.append(
-            f"| {run['label']} | **{100 * run['probe_median_error_m_near']:.2f} cm** | "
+            f"| {run['label']} | {_shapes(run)} | "
+            f"**{100 * run['probe_median_error_m_near']:.2f} cm** | "
             f"{100 * run['probe_median_error_m_far']:.2f} cm | "
             f"{100 * run.get('probe_fit_error_m_near', float('nan')):.2f} cm | "
             f"**{100 * run['flat_fraction']:.0f} %** | "
@@ -292,13 +358,21 @@ def main() -> None:
         command.add_argument("--out", required=True, help="the result JSON")
         command.add_argument("--train-steps", type=int, default=TRAIN_STEPS)
         command.add_argument("--input", choices=PROBE_INPUTS, default="64x48")
+        command.add_argument(
+            "--extra-train", nargs="*", default=[], help="`shapes` collections to train on too"
+        )
+    shapes = sub.add_parser("shapes", help="training approaches to an objects file's objects")
+    shapes.add_argument("--objects-file", required=True, help="e.g. `hannes sim random-objects`")
+    shapes.add_argument("--scenes", type=int, default=2, help="per object and scenario")
+    shapes.add_argument("--frames", required=True, help="the .npz to write")
     r = sub.add_parser("report")
     r.add_argument("runs", nargs="+")
     r.add_argument("--out", default="benchmarks/results/observability.md")
     r.add_argument("--plot", default="benchmarks/results/observability.png")
     r.add_argument("--commands", nargs="*", default=[])
     args = parser.parse_args()
-    {"collect": collect, "probe": probe, "report": report}[args.command](args)
+    commands = {"collect": collect, "shapes": collect_shapes, "probe": probe, "report": report}
+    commands[args.command](args)
 
 
 if __name__ == "__main__":

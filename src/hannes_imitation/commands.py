@@ -167,6 +167,7 @@ def _cmd_reproduce(args) -> int:
         perturb_hand=args.perturb_hand,
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
+        printed_shapes=args.printed_shapes,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
         policy=not args.baselines_only,
@@ -214,6 +215,9 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
     )
     reproduce.add_argument(
         "--shape-demos", type=int, default=1, help="demos per random shape and scenario"
+    )
+    reproduce.add_argument(
+        "--printed-shapes", action="store_true", help="the random shapes wrapped in random prints"
     )
     reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
     reproduce.add_argument(

@@ -44,6 +44,7 @@ class Plan:
     # `shape_demos` per shape and scenario: more shapes than the paper's 15 to learn closing from
     random_shapes: int = 0
     shape_demos: int = 1
+    printed_shapes: bool = False  # wrapped in random prints, as the YCB objects are
     preset: str = "cpu-small"
     overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
     trials: int = 10  # closed-loop trials per object and scenario for the policies (unseen)
@@ -191,8 +192,9 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
 
 def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
     """Collect the plan's random shapes (same scenarios and recovery shares as the paper's
-    objects) and join them after the paper's demos; returns the training store (offline validation reads
-    its held-out episodes). The closed-loop evaluations stay on the paper's objects."""
+    objects) and join them after the paper's demos; returns the training store, whose held-out
+    episodes the offline validation reads. The closed-loop evaluations stay on the paper's
+    objects."""
     from .data.concat import concat_stores
     from .sim.collect import collect
     from .sim.random_objects import random_objects, write_random_objects
@@ -202,7 +204,7 @@ def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
     training = out / "training.zarr"
 
     def collect_shapes() -> None:
-        write_random_objects(plan.random_shapes, plan.seed, shapes_file)
+        write_random_objects(plan.random_shapes, plan.seed, shapes_file, plan.printed_shapes)
         collect(
             plan.scenarios,
             [o["name"] for o in random_objects(plan.random_shapes, plan.seed)],

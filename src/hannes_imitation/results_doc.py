@@ -334,7 +334,8 @@ def _design(plan: dict) -> str:
     recovery = f"; recovery demonstrations: {', '.join(shares)}" if shares else ""
     if plan.get("random_shapes"):
         recovery += (
-            f"; joined for training only: {plan['random_shapes']} random shapes x "
+            f"; joined for training only: {plan['random_shapes']} random "
+            f"{'printed ' if plan.get('printed_shapes') else ''}shapes x "
             f"{plan.get('shape_demos', 1)} per scenario (`sim/random_objects.py`, seed "
             f"{plan.get('seed', 0)}), so the policy rows are not the paper's design"
         )

@@ -77,7 +77,7 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
 
 def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path):
     out = tmp_path / "reproduce"
-    plan = replace(TINY, perturb_hand=0.0, random_shapes=2)
+    plan = replace(TINY, perturb_hand=0.0, random_shapes=2, printed_shapes=True)
     run_pipeline(plan, out)
     paper, shapes = DatasetStore(out / "dataset.zarr"), DatasetStore(out / "shapes.zarr")
     training = DatasetStore(out / "training.zarr")
@@ -90,4 +90,5 @@ def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path)
     trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
     assert {trial["object_name"] for trial in trials} == {"013_apple"}
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
-    assert "2 random shapes x 1 per scenario" in text
+    assert "2 random printed shapes x 1 per scenario" in text
+    assert all("print" in shape for shape in json.loads((out / "random_objects.json").read_text()))

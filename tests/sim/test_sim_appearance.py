@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -10,7 +12,7 @@ from hannes_imitation.frames import to_policy_frame
 from hannes_imitation.sim.camera_effects import FOCUS_NEAR_M, CameraEffects, blur_sigma
 from hannes_imitation.sim.env import CONTROL_PERIOD_S, GraspSim
 from hannes_imitation.sim.expert import ScriptedExpert
-from hannes_imitation.sim.objects import get_object
+from hannes_imitation.sim.objects import get_object, load_objects_file
 
 
 def _grey_std(image: np.ndarray) -> float:
@@ -93,3 +95,27 @@ def test_raw_frames_still_come_and_give_a_policy_frame_like_the_fast_path():
     difference = np.abs(raw_obs.image.astype(float) - fast_obs.image).mean()
     assert difference < 8
     assert _grey_std(fast_obs.image) == pytest.approx(_grey_std(raw_obs.image), rel=0.2)
+
+
+def _closing_frame_of_a_user_object(tmp_path, printed: bool) -> np.ndarray:
+    entry = {"name": "soup", "mass": 0.3, "rgba": [0.8, 0.2, 0.1, 1]}
+    entry["primitives"] = [{"type": "cylinder", "size": [0.035, 0.06]}]
+    if printed:
+        entry["print"] = {"style": "label", "accent": [0.95, 0.9, 0.8], "title": "SOUP"}
+    path = tmp_path / f"objects_{printed}.json"
+    path.write_text(json.dumps([entry]))
+    sim = GraspSim("table", "soup", 0, camera=False, objects=load_objects_file(path))
+    expert = ScriptedExpert(sim, np.random.default_rng(1))
+    while not expert.closing and not sim.done:
+        sim.camera = sim.time > sim.user.arrival_time - 0.6
+        observation = sim.step(expert.act(sim))
+    sim.close()
+    return observation.image
+
+
+def test_a_user_objects_print_shows_near_contact(tmp_path):
+    """A plain user object fills the last centimetres with its colour; a printed one shows its
+    label there, as the printed YCB objects do."""
+    plain = _grey_std(_closing_frame_of_a_user_object(tmp_path, printed=False))
+    printed = _grey_std(_closing_frame_of_a_user_object(tmp_path, printed=True))
+    assert printed >= 10 and printed > 1.5 * plain  # 18.5 against 10.6 when written

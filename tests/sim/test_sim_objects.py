@@ -370,6 +370,15 @@ BOX = {"type": "box", "size": [0.02, 0.02, 0.02]}
         ),
         (json.dumps([{**GOOD, "mesh": "nowhere.stl"}]), "mesh file .*nowhere.stl is missing"),
         (json.dumps([{**GOOD, "primitives": [BOX]}] * 2), "object 2: duplicate name 'cube'"),
+        (
+            json.dumps([{**GOOD, "primitives": [BOX], "print": {"style": "neon"}}]),
+            "unknown print style 'neon'; valid styles: label, plastic",
+        ),
+        (
+            json.dumps([{**GOOD, "primitives": [BOX], "print": {"accent": [1, 0]}}]),
+            "'accent' must be 3 numbers in 0..1",
+        ),
+        (json.dumps([{**GOOD, "primitives": [BOX], "print": "label"}]), "'print' must be a JSON"),
     ],
 )
 def test_bad_objects_file_gets_one_clear_line(tmp_path, content, message):
@@ -423,3 +432,31 @@ def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path
     assert main(["sim", "random-objects", "--count", "0", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip().count("\n") == 0
     assert len(load_objects_file(out)) == 3  # the earlier file is kept
+
+
+def test_printed_random_objects_keep_the_plain_shapes_and_round_trip(tmp_path):
+    from hannes_imitation.sim.random_objects import random_objects, write_random_objects
+
+    plain, printed = random_objects(8, 2), random_objects(8, 2, printed=True)
+    assert [{k: v for k, v in o.items() if k != "print"} for o in printed] == plain
+    path = write_random_objects(8, 2, tmp_path / "printed.json", printed=True)
+    loaded = load_objects_file(path)
+    assert all(o.print_look is not None for o in loaded.values())
+    assert {o.print_look.style for o in loaded.values()} <= {"label", "plastic", "fruit"}
+    save_objects_file(tmp_path / "again.json", loaded.values())
+    assert load_objects_file(tmp_path / "again.json") == loaded
+
+
+def test_a_printed_user_object_renders_its_print_and_collides_as_its_primitives(tmp_path):
+    entry = {**GOOD, "primitives": [{"type": "box", "size": [0.03, 0.02, 0.05]}]}
+    entry["print"] = {"style": "label", "accent": [0.1, 0.3, 0.9], "title": "SOUP"}
+    path = tmp_path / "objects.json"
+    path.write_text(json.dumps([entry]))
+    obj = load_objects_file(path)["cube"]
+    spec = mujoco.MjSpec()
+    add_object(spec.worldbody, obj, name="obj", pos=(0, 0, 0), spec=spec, visual=True)
+    model = spec.compile()
+    visual, solid = model.geom("obj/visual"), model.geom("obj/0_box")
+    assert visual.contype == visual.conaffinity == 0 and visual.group == objects.GEOM_GROUP
+    assert solid.group == objects.HIDDEN_GROUP and solid.contype != 0
+    assert model.body_mass[model.body("obj").id] == pytest.approx(obj.mass)

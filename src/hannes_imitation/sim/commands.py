@@ -57,7 +57,7 @@ def _cmd_random_objects(args) -> int:
 
     if args.count < 1:
         raise HannesError(f"--count must be >= 1, got {args.count}")
-    out = write_random_objects(args.count, args.seed, args.out)
+    out = write_random_objects(args.count, args.seed, args.out, printed=args.printed)
     names = ",".join(load_objects_file(out))  # checks every object as collect will load it
     print(f"{args.count} random objects -> {out}")
     print(f"collect them: hannes sim collect --objects-file {out} --objects {names} --out STORE")
@@ -142,4 +142,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     shapes.add_argument("--count", type=int, default=30)
     shapes.add_argument("--seed", type=int, default=0)
     shapes.add_argument("--out", required=True, help="the objects file (JSON) to write")
+    shapes.add_argument(
+        "--printed", action="store_true", help="wrap each shape in a random print (label, text)"
+    )
     shapes.set_defaults(func=_cmd_random_objects)

@@ -43,7 +43,7 @@ WORDS = [
 class Look:
     """How an object is printed: the projection and the colours and words of its print."""
 
-    mapping: str  # "box", "zcyl" (round about z), "xcyl" (round about x) or "sphere"
+    mapping: str  # "box", "zcyl" (round about z), "xcyl" / "ycyl" (round about x / y) or "sphere"
     base: tuple  # body colour (0..1)
     accent: tuple = (1.0, 1.0, 1.0)  # label band / second colour
     title: str = ""
@@ -209,8 +209,8 @@ def _tool_tile(rng, look: Look, h, w, tile: int) -> np.ndarray:
 
 
 def _wrap_atlas(rng, look: Look, half: np.ndarray) -> np.ndarray:
-    """Round objects: rows 0..3/4 of the atlas wrap round the side (top to bottom, or along x
-    for "xcyl"), the bottom-left quarter square holds the end caps."""
+    """Round objects: rows 0..3/4 of the atlas wrap round the side (top to bottom, or along the
+    axis for "xcyl" and "ycyl"), the bottom-left quarter square holds the end caps."""
     side = int(0.75 * ATLAS)
     atlas = _grain(rng, look.base, ATLAS, ATLAS, 1.2)
     if look.style == "label":
@@ -316,9 +316,9 @@ def texcoords(mapping: str, corners: np.ndarray, half: np.ndarray) -> np.ndarray
         return np.stack(
             [_wrap_u(np.arctan2(d[..., 1], d[..., 0])), np.arccos(d[..., 2]) / np.pi * 0.75], -1
         )
-    along, (p, q) = (0, (1, 2)) if mapping == "xcyl" else (2, (0, 1))
+    along, (p, q) = {"xcyl": (0, (1, 2)), "ycyl": (1, (2, 0)), "zcyl": (2, (0, 1))}[mapping]
     centred = corners - np.array([0, 0, half[2]])
-    side = 0.75 * (unit[..., along] if mapping == "xcyl" else 1 - unit[..., along])
+    side = 0.75 * (1 - unit[..., along] if mapping == "zcyl" else unit[..., along])
     cap = np.abs(normal[:, along]) > 0.7 * np.linalg.norm(normal, axis=1)
     cap_uv = np.stack(
         [0.125 + 0.12 * centred[..., p] / half[p], 0.875 - 0.12 * centred[..., q] / half[q]], -1
@@ -376,14 +376,40 @@ def add_visual_scan(
     vert = vert * np.clip(np.array(half) / np.array(mesh_half), 0.7, 1.3)
     vert, faces = decimate(vert, faces, np.clip(max(half) / 15, 0.002, 0.005))
     look = look_for(object_name, rgba)
+    add_printed_mesh(
+        spec,
+        body,
+        name=name,
+        object_name=object_name,
+        mesh=(vert, faces),
+        look=look,
+        half=half,
+        group=group,
+    )
+
+
+def add_printed_mesh(
+    spec: mujoco.MjSpec,
+    body: mujoco.MjsBody,
+    *,
+    name: str,
+    object_name: str,
+    mesh: tuple[np.ndarray, np.ndarray],
+    look: Look,
+    half: tuple,
+    group: int,
+) -> None:
+    """`mesh` (vertices and faces in the object frame) printed with `look` as a visual geom of
+    `body`: no contacts, no mass; the print is drawn once per object name."""
+    vert, faces = mesh
     uv = texcoords(look.mapping, vert[faces], np.array(half))
-    mesh = spec.add_mesh(name=f"{name}/visual")
-    mesh.uservert = vert.ravel().tolist()
-    mesh.userface = faces.ravel().tolist()
-    mesh.usertexcoord = uv.ravel().tolist()
-    mesh.userfacetexcoord = np.arange(faces.size).tolist()
-    mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
-    mesh.smoothnormal = True  # no facets from the decimation in the highlights
+    visual = spec.add_mesh(name=f"{name}/visual")
+    visual.uservert = vert.ravel().tolist()
+    visual.userface = faces.ravel().tolist()
+    visual.usertexcoord = uv.ravel().tolist()
+    visual.userfacetexcoord = np.arange(faces.size).tolist()
+    visual.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+    visual.smoothnormal = True  # no facets from the decimation in the highlights
     material = add_material(
         spec,
         f"{name}/print",

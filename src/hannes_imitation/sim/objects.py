@@ -41,7 +41,8 @@ from ..errors import HannesError
 from ..tasks import SEEN_OBJECTS, UNSEEN_OBJECTS, parse_objects
 from .appearance import add_material, print_grain
 from .hand import CONTACT_CONDIM, CONTACT_FRICTION, CONTACT_SOLREF
-from .object_looks import add_visual_scan
+from .object_looks import Look, add_printed_mesh, add_visual_scan
+from .primitive_mesh import mapping_for, primitives_mesh
 
 #: Objects collide with the contact parameters of the hand and the scenes (`hand.py`).
 CONDIM, FRICTION, SOLREF = CONTACT_CONDIM, CONTACT_FRICTION, CONTACT_SOLREF
@@ -132,6 +133,8 @@ class ObjectSpec:
     primitives: tuple[Primitive, ...]
     mesh: str | None = None
     mesh_yaw: float = 0.0
+    # a print wrapped round the primitives (labels, bands, text) instead of one plain colour
+    print_look: Look | None = None
 
     def __post_init__(self):
         if not self.name or "/" in self.name:
@@ -250,7 +253,8 @@ def add_object(
     among primitives by volume. The mesh option needs `spec` to register the mesh asset; MuJoCo
     collides meshes by their convex hull, so open shapes (cups, bowl) become closed with it.
     `visual` (needs `spec`) gives the object its printed look: with a scan, the textured scan is
-    what renders and the collision geoms are hidden in HIDDEN_GROUP; without, a fine grain.
+    what renders and the collision geoms are hidden in HIDDEN_GROUP; without a scan, a user
+    object's "print" wraps a mesh of its primitives the same way; without either, a fine grain.
     """
     mesh_only = use_mesh or not obj.primitives
     if (mesh_only or visual) and spec is None:  # refuse before touching the spec
@@ -259,11 +263,23 @@ def add_object(
         path = _mesh_file(obj)
         geom_pos, geom_quat, _ = _mesh_placement(path, obj.mesh_yaw)
     scan = visual and obj.mesh is not None and Path(obj.mesh).is_file()
+    printed = visual and not scan and not mesh_only and obj.print_look is not None
     body = parent.add_body(name=name, pos=list(pos), quat=list(quat))
     body.add_freejoint(name=f"{name}/free")
-    group = HIDDEN_GROUP if scan else GEOM_GROUP
+    group = HIDDEN_GROUP if scan or printed else GEOM_GROUP
     contact = {"condim": CONDIM, "friction": FRICTION, "solref": SOLREF, "group": group}
-    if scan:
+    if printed:
+        add_printed_mesh(
+            spec,
+            body,
+            name=name,
+            object_name=obj.name,
+            mesh=primitives_mesh(obj.primitives),
+            look=obj.print_look,
+            half=obj.half_extents(),
+            group=GEOM_GROUP,
+        )
+    elif scan:
         add_visual_scan(
             spec,
             body,
@@ -314,7 +330,9 @@ def add_object(
 
 # --- user objects -------------------------------------------------------------------------------
 
-_OBJECT_KEYS = {"name", "description", "mass", "rgba", "primitives", "mesh", "mesh_yaw"}
+_OBJECT_KEYS = {"name", "description", "mass", "rgba", "primitives", "mesh", "mesh_yaw", "print"}
+_PRINT_KEYS = {"style", "accent", "title", "title_rgb"}
+PRINT_STYLES = ("label", "plastic", "foam", "fruit", "ball")
 _PRIMITIVE_KEYS = {"type", "size", "pos", "quat", "rgba"}
 
 
@@ -323,8 +341,9 @@ def load_objects_file(path) -> dict[str, ObjectSpec]:
 
     Each object: "name", "mass", "rgba", optional "description", and "primitives" (a list of
     {"type", "size" (MuJoCo half-sizes), optional "pos", "quat", "rgba"}) and/or "mesh" (a file
-    path, relative to the JSON file, in metres) with optional "mesh_yaw" (degrees). Primitives are
-    shifted to the catalogue's frame convention (bottom centre of the bounding box at the origin).
+    path, relative to the JSON file, in metres) with optional "mesh_yaw" (degrees), and an optional
+    "print" wrapped round the primitives (`_look_from_json`). Primitives are shifted to the
+    catalogue's frame convention (bottom centre of the bounding box at the origin).
     """
     path = Path(path)
     try:
@@ -374,6 +393,10 @@ def _object_from_json(entry, folder: Path) -> ObjectSpec:
         mesh=mesh,
         mesh_yaw=entry.get("mesh_yaw", 0.0),
     )
+    if "print" in entry:
+        if not obj.primitives:
+            raise HannesError("'print' is wrapped round primitives: give 'primitives'")
+        obj = replace(obj, print_look=_look_from_json(entry["print"], obj))
     if obj.mesh:
         obj.half_extents(use_mesh=True)  # loads the mesh now, so a bad one is reported here
     return obj
@@ -388,6 +411,31 @@ def _primitive_from_json(p) -> Primitive:
     rgba = _numbers(p, "rgba") if "rgba" in p else None
     pos, quat = _numbers(p, "pos", (0, 0, 0)), _numbers(p, "quat", (1, 0, 0, 0))
     return Primitive(_typed(p, "type", str), _numbers(p, "size"), pos, quat, rgba)
+
+
+def _look_from_json(entry, obj: ObjectSpec) -> Look:
+    """A "print": {"style" (one of PRINT_STYLES), optional "accent" and "title_rgb" (RGB 0..1),
+    "title" (text)} on the object's colour, projected to suit its primitives' shape."""
+    if not isinstance(entry, dict):
+        raise HannesError("'print' must be a JSON object")
+    _no_unknown_keys(entry, _PRINT_KEYS)
+    style = _typed(entry, "style", str, "label")
+    if style not in PRINT_STYLES:
+        raise HannesError(f"unknown print style {style!r}; valid styles: {', '.join(PRINT_STYLES)}")
+    colours = {}
+    for key in ("accent", "title_rgb"):
+        rgb = _numbers(entry, key, (1.0, 1.0, 1.0))
+        if len(rgb) != 3 or not all(0 <= c <= 1 for c in rgb):
+            raise HannesError(f"{key!r} must be 3 numbers in 0..1, got {list(rgb)}")
+        colours[key] = rgb
+    return Look(
+        mapping_for(obj.primitives),
+        tuple(obj.rgba[:3]),
+        colours["accent"],
+        _typed(entry, "title", str, ""),
+        colours["title_rgb"],
+        style,
+    )
 
 
 def _no_unknown_keys(entry: dict, valid: set[str]) -> None:
@@ -418,6 +466,9 @@ def save_objects_file(path, objects) -> None:
         entry["primitives"] = [
             {k: v for k, v in asdict(p).items() if v is not None} for p in obj.primitives
         ]
+        look = entry.pop("print_look")
+        if look is not None:
+            entry["print"] = {key: look[key] for key in sorted(_PRINT_KEYS)}
         entries.append({k: v for k, v in entry.items() if v is not None})
     Path(path).write_text(json.dumps(entries, indent=1) + "\n")
 

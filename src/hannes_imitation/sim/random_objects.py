@@ -5,8 +5,10 @@ Why: the learned policy closes on the views of the objects it was trained on and
 shapes (docs/ablations.md, findings 10-13); the standard remedy with few real objects is shape
 randomization in simulation. Each object is one primitive (box, cylinder, sphere or capsule,
 cylinders and capsules sometimes lying), sized within the range of the YCB objects the hand
-grasps, of a random colour and a density of common household goods. `hannes sim collect
---objects-file` collects expert demonstrations on them like on any user object.
+grasps, of a random colour and a density of common household goods, optionally wrapped in a
+random print (label, moulded plastic or fruit skin with a title) instead of one plain colour, as
+the YCB objects are. `hannes sim collect --objects-file` collects expert demonstrations on them
+like on any user object.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import colorsys
 import json
 import math
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +35,24 @@ LYING_SHARE = 0.3  # cylinders and capsules lying on their side
 LYING_QUAT = (math.sqrt(0.5), math.sqrt(0.5), 0.0, 0.0)  # 90 degrees about x
 DENSITY = (250.0, 700.0)  # kg/m^3
 MASS = (0.05, 0.9)  # kg, within what the hand lifts
+# printed shapes: mostly packaging labels, as most of the YCB objects wear
+PRINT_SHARES = {"label": 0.6, "plastic": 0.25, "fruit": 0.15}
+TITLES = ("FRESH", "CLEAN", "SOUP", "RICE", "TEA", "MILK", "OATS", "SALT", "SOAP", "JAM")
+
+
+def random_print(name: str) -> dict:
+    """A print in the style of packaged goods (`objects.PRINT_STYLES`), drawn from its own
+    stream (seeded by the name) so that the shapes stay those of the plain set."""
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    accent = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.3, 1.0), rng.uniform(0.4, 1.0))
+    title = str(rng.choice(TITLES)) if rng.random() < 0.7 else ""
+    title_rgb = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.0, 1.0), rng.uniform(0.1, 1.0))
+    return {
+        "style": str(rng.choice(list(PRINT_SHARES), p=list(PRINT_SHARES.values()))),
+        "accent": [round(c, 3) for c in accent],
+        "title": title,
+        "title_rgb": [round(c, 3) for c in title_rgb],
+    }
 
 
 def random_object(rng: np.random.Generator, name: str) -> dict:
@@ -53,13 +74,18 @@ def random_object(rng: np.random.Generator, name: str) -> dict:
     }
 
 
-def random_objects(count: int, seed: int) -> list[dict]:
+def random_objects(count: int, seed: int, printed: bool = False) -> list[dict]:
+    """`count` random objects; `printed` wraps each in a print instead of a plain colour."""
     rng = np.random.default_rng(seed)
-    return [random_object(rng, f"random_{seed}_{i:03d}") for i in range(count)]
+    objects = [random_object(rng, f"random_{seed}_{i:03d}") for i in range(count)]
+    for obj in objects if printed else ():
+        obj["print"] = random_print(obj["name"])
+    return objects
 
 
-def write_random_objects(count: int, seed: int, out: str | Path) -> Path:
+def write_random_objects(count: int, seed: int, out: str | Path, printed: bool = False) -> Path:
     """Write `count` random objects to `out` (atomically) and return its path."""
     out = Path(out)
-    write_text_atomically(out, json.dumps(random_objects(count, seed), indent=2) + "\n")
+    objects = random_objects(count, seed, printed)
+    write_text_atomically(out, json.dumps(objects, indent=2) + "\n")
     return out
