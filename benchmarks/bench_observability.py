@@ -135,7 +135,8 @@ def collect_shapes(args) -> None:
         distance_train=np.concatenate(distances),
         episode_train=np.concatenate(episodes),
         shapes=len(objects),
-        printed=sum(obj.print_look is not None for obj in objects.values()),
+        # the old simulation's source tree, measured for comparison, predates printed objects
+        printed=sum(getattr(obj, "print_look", None) is not None for obj in objects.values()),
         scenes=args.scenes,
     )
     print(f"collected {len(frames)} approaches in {time.perf_counter() - t0:.0f} s")

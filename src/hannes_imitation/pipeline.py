@@ -19,6 +19,7 @@ from pathlib import Path
 from .baselines.segmentation import train_segmenter
 from .control.controller import ControllerOptions
 from .control.session import raw_recorder, run_session
+from .data.concat import concat_stores
 from .data.merge import merge
 from .data.store import DatasetStore
 from .evaluate import evaluate, format_rate
@@ -195,7 +196,6 @@ def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
     objects) and join them after the paper's demos; returns the training store, whose held-out
     episodes the offline validation reads. The closed-loop evaluations stay on the paper's
     objects."""
-    from .data.concat import concat_stores
     from .sim.collect import collect
     from .sim.random_objects import random_objects, write_random_objects
 
