@@ -432,6 +432,9 @@ def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path
     assert main(["sim", "random-objects", "--count", "0", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip().count("\n") == 0
     assert len(load_objects_file(out)) == 3  # the earlier file is kept
+    printed = tmp_path / "printed.json"
+    assert main(["sim", "random-objects", "--count", "2", "--printed", "--out", str(printed)]) == 0
+    assert all(o.print_look is not None for o in load_objects_file(printed).values())
 
 
 def test_printed_random_objects_keep_the_plain_shapes_and_round_trip(tmp_path):
