@@ -142,12 +142,11 @@ def collect_shapes(args) -> None:
     print(f"collected {len(frames)} approaches in {time.perf_counter() - t0:.0f} s")
 
 
-def training_frames(saved, extra: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The training frames, distances and episode ids of a collection and of the shape
+def training_frames(saved, extra: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The training frames, distances and episode ids of a collection and of the (loaded) shape
     collections joined after it (their episodes renumbered to follow its own)."""
-    parts = [saved] + [np.load(path) for path in extra]
     frames, distances, episodes, offset = [], [], [], 0
-    for part in parts:
+    for part in [saved, *extra]:
         frames.append(part["frames_train"])
         distances.append(part["distance_train"])
         episodes.append(part["episode_train"] + offset)
@@ -168,11 +167,12 @@ def frame_pairs(frames: np.ndarray, episode: np.ndarray, size: tuple[int, int]) 
 def probe(args) -> None:
     """Train and test the probe on collected frames; write the result JSON."""
     saved = np.load(args.frames)
+    shapes = [np.load(path) for path in args.extra_train]
     size = PROBE_INPUTS[args.input]
     split = {}
     for name in ("train", "test"):
         if name == "train":
-            frames, distance, episode = training_frames(saved, args.extra_train)
+            frames, distance, episode = training_frames(saved, shapes)
         else:
             frames, distance, episode = (saved[f"{key}_test"] for key in FRAME_KEYS)
         keep = distance < FAR_M
@@ -192,8 +192,8 @@ def probe(args) -> None:
         "label": str(saved["label"]),
         "input": args.input,
         "train_scenes": int(saved["train_scenes"]),
-        "train_shapes": sum(int(np.load(path)["shapes"]) for path in args.extra_train),
-        "train_shapes_printed": sum(int(np.load(path)["printed"]) for path in args.extra_train),
+        "train_shapes": sum(int(part["shapes"]) for part in shapes),
+        "train_shapes_printed": sum(int(part["printed"]) for part in shapes),
         "frames": {"train": len(y_train), "test": len(y_test)},
         "train_steps": args.train_steps,
         "train_seconds": round(seconds, 1),

@@ -197,7 +197,8 @@ def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
     episodes the offline validation reads. The closed-loop evaluations stay on the paper's
     objects."""
     from .sim.collect import collect
-    from .sim.random_objects import random_objects, write_random_objects
+    from .sim.objects import load_objects_file
+    from .sim.random_objects import write_random_objects
 
     out = stages.out
     shapes_file, shapes = out / "random_objects.json", out / "shapes.zarr"
@@ -207,7 +208,7 @@ def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
         write_random_objects(plan.random_shapes, plan.seed, shapes_file, plan.printed_shapes)
         collect(
             plan.scenarios,
-            [o["name"] for o in random_objects(plan.random_shapes, plan.seed)],
+            list(load_objects_file(shapes_file)),
             plan.shape_demos,
             shapes,
             workers=plan.workers,

@@ -25,14 +25,19 @@ def _grey_std(image: np.ndarray) -> float:
 )
 def test_palm_frame_is_not_flat_when_the_expert_closes(scenario, object_name):
     """At 1-2 cm a flat colour would hide the last centimetres from the policy."""
-    sim = GraspSim(scenario, object_name, 0, camera=False)
+    image = _frame_when_the_expert_closes(GraspSim(scenario, object_name, 0, camera=False))
+    assert _grey_std(image) >= 10
+
+
+def _frame_when_the_expert_closes(sim: GraspSim) -> np.ndarray:
+    """The palm frame of the step where the expert starts closing (the sim is closed after)."""
     expert = ScriptedExpert(sim, np.random.default_rng(1))
     while not expert.closing and not sim.done:
         sim.camera = sim.time > sim.user.arrival_time - 0.6  # the last half second, for speed
         observation = sim.step(expert.act(sim))
     sim.close()
     assert expert.closing
-    assert _grey_std(observation.image) >= 10
+    return observation.image
 
 
 def test_visual_scan_is_part_of_the_object_and_does_not_touch_or_weigh():
@@ -105,12 +110,7 @@ def _closing_frame_of_a_user_object(tmp_path, printed: bool) -> np.ndarray:
     path = tmp_path / f"objects_{printed}.json"
     path.write_text(json.dumps([entry]))
     sim = GraspSim("table", "soup", 0, camera=False, objects=load_objects_file(path))
-    expert = ScriptedExpert(sim, np.random.default_rng(1))
-    while not expert.closing and not sim.done:
-        sim.camera = sim.time > sim.user.arrival_time - 0.6
-        observation = sim.step(expert.act(sim))
-    sim.close()
-    return observation.image
+    return _frame_when_the_expert_closes(sim)
 
 
 def test_a_user_objects_print_shows_near_contact(tmp_path):

@@ -42,7 +42,7 @@ from ..tasks import SEEN_OBJECTS, UNSEEN_OBJECTS, parse_objects
 from .appearance import add_material, print_grain
 from .hand import CONTACT_CONDIM, CONTACT_FRICTION, CONTACT_SOLREF
 from .object_looks import Look, add_printed_mesh, add_visual_scan
-from .primitive_mesh import mapping_for, primitives_mesh
+from .primitive_mesh import mapping_for, primitives_mesh, rotation
 
 #: Objects collide with the contact parameters of the hand and the scenes (`hand.py`).
 CONDIM, FRICTION, SOLREF = CONTACT_CONDIM, CONTACT_FRICTION, CONTACT_SOLREF
@@ -102,7 +102,7 @@ class Primitive:
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Exact axis-aligned bounds (low, high corners) in the object's frame."""
-        rot = _rotation(self.quat)
+        rot = rotation(self.quat)
         s = self.size
         if self.type == "box":
             half = np.abs(rot) @ np.array(s)
@@ -167,12 +167,6 @@ def _check_rgba(rgba) -> None:
         raise HannesError(f"rgba must be 4 numbers in 0..1, got {list(rgba)}")
 
 
-def _rotation(quat) -> np.ndarray:
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, np.array(quat, float) / np.linalg.norm(quat))
-    return mat.reshape(3, 3)
-
-
 def _bounds(prims) -> tuple[np.ndarray, np.ndarray]:
     lows, highs = zip(*(p.bounds() for p in prims), strict=True)
     return np.min(lows, axis=0), np.max(highs, axis=0)
@@ -228,9 +222,9 @@ def _mesh_placement(path: str, yaw: float):
         reason = str(e).splitlines()[0].removeprefix("Error: ")
         raise HannesError(f"cannot load mesh {path}: {reason}") from None
     # MuJoCo stores vertices in the mesh's inertial frame; undo that to get the file's frame.
-    vert = model.mesh_vert.reshape(-1, 3) @ _rotation(model.mesh_quat[0]).T + model.mesh_pos[0]
+    vert = model.mesh_vert.reshape(-1, 3) @ rotation(model.mesh_quat[0]).T + model.mesh_pos[0]
     quat = _yaw_quat(yaw)
-    vert = vert @ _rotation(quat).T
+    vert = vert @ rotation(quat).T
     lo, hi = vert.min(axis=0), vert.max(axis=0)
     pos = -np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
     return tuple(float(c) for c in pos), quat, tuple(float(h) for h in (hi - lo) / 2)

@@ -19,7 +19,8 @@ SEGMENTS = 32  # around the axis of a round primitive
 ARC_STEPS = 8  # per quarter circle of a sphere or a capsule's end
 
 
-def _rotation(quat) -> np.ndarray:
+def rotation(quat) -> np.ndarray:
+    """The 3x3 rotation of a (w, x, y, z) quaternion, normalised first."""
     matrix = np.zeros(9)
     mujoco.mju_quat2Mat(matrix, np.asarray(quat, float) / np.linalg.norm(quat))
     return matrix.reshape(3, 3)
@@ -101,7 +102,7 @@ def primitive_mesh(kind: str, size, pos=(0, 0, 0), quat=(1, 0, 0, 0)):
         vert, faces = revolve(_arc(r, h, 0, np.pi / 2) + _arc(r, -h, np.pi / 2, np.pi))
     else:
         raise ValueError(f"no mesh for a {kind}")
-    return vert @ _rotation(quat).T + np.asarray(pos, float), faces
+    return vert @ rotation(quat).T + np.asarray(pos, float), faces
 
 
 def primitives_mesh(primitives) -> tuple[np.ndarray, np.ndarray]:
@@ -116,5 +117,5 @@ def mapping_for(primitives) -> str:
         return "box"
     if primitives[0].type in ("sphere", "ellipsoid"):
         return "sphere"
-    axis = np.abs(_rotation(primitives[0].quat)[:, 2]).argmax()
+    axis = np.abs(rotation(primitives[0].quat)[:, 2]).argmax()
     return ("xcyl", "ycyl", "zcyl")[axis]
