@@ -10,10 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zarr
 
 from hannes_imitation.control.controller import Controller, ControllerOptions
 from hannes_imitation.control.fakes import FakeCamera, FakeClock, FakeProsthesis, FaultyPolicy
-from hannes_imitation.control.trial_store import BLOCK_TICKS, TrialStore, read_trials
+from hannes_imitation.control.trial_store import BLOCK_TICKS, TICK_ARRAYS, TrialStore, read_trials
 from hannes_imitation.errors import HannesError
 
 
@@ -44,6 +45,9 @@ def test_trial_store_holds_what_was_sent(tmp_path):
     assert [t.label["seed"] for t in trials] == [0, 1]
     first = trials[0]
     assert len(first.arrays["time"]) == result.ticks
+    # the arrays were made with room to spare, and cut to the trial's length when it closed
+    written = zarr.open_group(str(tmp_path / "trials.zarr"), mode="r")[first.name]
+    assert {written[k].shape[0] for k in TICK_ARRAYS} == {result.ticks}
     sent = np.array([c for _, c in prosthesis.sent[: result.ticks]])
     np.testing.assert_array_equal(first.arrays["command"], sent)
     assert first.arrays["image"].shape == (result.ticks, 96, 128, 3)
@@ -71,7 +75,7 @@ def test_trial_store_opens_after_sigkill_mid_trial(tmp_path):
     )
     try:
         assert proc.stdout.readline().strip() == "0"  # one trial complete
-        time.sleep(0.05 + np.random.default_rng().uniform(0, 0.2))  # then die mid-trial
+        time.sleep(np.random.default_rng().uniform(0.05, 2.0))  # then die mid-trial
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()

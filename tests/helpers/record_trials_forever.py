@@ -1,4 +1,5 @@
-"""Runs fake trials into a trial store until killed (for the SIGKILL test)."""
+"""Runs fake trials into a trial store until killed (for the SIGKILL test), at the device's
+real-time pace (a tick every 50 ms), so that blocks are written while a trial runs."""
 
 import sys
 import time
@@ -15,7 +16,7 @@ for k in range(1000):
 
     def on_tick(tick, writer=writer):
         writer.add_tick(tick)
-        time.sleep(0.002)
+        time.sleep(0.05)
 
     controller = Controller(
         FaultyPolicy(k),

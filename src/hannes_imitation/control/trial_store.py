@@ -4,14 +4,23 @@ One zarr (format 2) group per store, one subgroup per trial. Per tick: time, pal
 the raw frame when asked), encoders, the policy's proposed action, the command sent, the
 watchdog's faults and which DoFs the user drove; per chunk: its actions with the observation,
 request and ready times and the inference latency; the filter's intervention log. Ticks are
-written in blocks of `BLOCK_TICKS`; after each block the trial's `committed` attribute (one
-atomic file write) records how far every array is complete, and readers stop there. A process
-killed mid-trial therefore leaves a store that opens, with the trial up to its last block.
+written in whole blocks of `BLOCK_TICKS`, once at least `WRITE_EVERY_S` of wall time has passed
+since the last write; after each write the trial's `committed` attribute (one atomic file
+write) records how far every array is complete, and readers stop there. A process killed
+mid-trial therefore leaves a store that opens, with the trial up to its last write: about the
+last second lost, on the device (one block at 20 Hz) as in the simulation (which runs faster
+than real time, and so writes several blocks at once).
+
+Each write costs the same whatever it holds (a few ms per array in zarr), and an evaluation
+records every trial it runs, so the arrays are also made with room for `CAPACITY_TICKS` rows,
+grown by doubling and cut to their length when the trial closes: a write is then one chunk
+write per array, where appending would rewrite each array's metadata as well.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +35,8 @@ from .controller import Tick
 from .inference import Result
 
 BLOCK_TICKS = 20  # one second at 20 Hz; also the frame arrays' chunk length
+CAPACITY_TICKS = 256  # rows made at the start: a 10 s trial at 20 Hz and its tail
+WRITE_EVERY_S = 1.0  # wall time between writes: what a crash may lose
 LOWDIM_CHUNK = 1024
 KIND = "hannes-trials"
 TICK_ARRAYS = {  # name: (per-row shape, dtype)
@@ -54,24 +65,39 @@ class TrialWriter:
         self.raw_frames = raw_frames
         self._ticks: list[Tick] = []
         self._chunks: list[Result] = []
-        self._intervention_count = 0
+        self._last_write = time.monotonic()
+        self._arrays: dict[str, zarr.Array] = {}
+        self._committed: dict[str, int] = {}
         arrays = dict(TICK_ARRAYS)
         if raw_frames:
             arrays[RAW_ARRAY[0]] = RAW_ARRAY[1]
         for name, (shape, dtype) in arrays.items():
-            group.create_array(
-                name,
-                shape=(0, *shape),
-                chunks=(BLOCK_TICKS if len(shape) == 3 else LOWDIM_CHUNK, *shape),
-                dtype=dtype,
-                compressors=_compressor(),
-            )
-        self._committed = {name: 0 for name in arrays}
+            self._create(name, shape, dtype, BLOCK_TICKS if len(shape) == 3 else LOWDIM_CHUNK)
         group.attrs["committed"] = self._committed
+
+    def _create(self, name: str, row_shape: tuple, dtype, chunk_rows: int) -> None:
+        self._arrays[name] = self.group.create_array(
+            name,
+            shape=(CAPACITY_TICKS, *row_shape),
+            chunks=(chunk_rows, *row_shape),
+            dtype=dtype,
+            compressors=_compressor(),
+        )
+        self._committed[name] = 0
+
+    def _write(self, name: str, values: np.ndarray) -> None:
+        """Rows after the committed ones, growing the array when they do not fit."""
+        array, start = self._arrays[name], self._committed[name]
+        end = start + len(values)
+        if end > array.shape[0]:
+            array.resize((max(end, 2 * array.shape[0]), *array.shape[1:]))
+        array[start:end] = values
+        self._committed[name] = end
 
     def add_tick(self, tick: Tick) -> None:
         self._ticks.append(tick)
-        if len(self._ticks) >= BLOCK_TICKS:
+        due = time.monotonic() - self._last_write >= WRITE_EVERY_S
+        if len(self._ticks) % BLOCK_TICKS == 0 and due:
             self.flush()
 
     def add_chunk(self, result: Result) -> None:
@@ -80,10 +106,8 @@ class TrialWriter:
     def flush(self, interventions: Sequence[tuple[float, str]] = ()) -> None:
         """Write the buffered ticks and chunks, then commit them."""
         if self._ticks:
-            rows = self._tick_rows(self._ticks)
-            for name, values in rows.items():
-                self.group[name].append(values)
-                self._committed[name] += len(values)
+            for name, values in self._tick_rows(self._ticks).items():
+                self._write(name, values)
             self._ticks = []
         if self._chunks:
             self._write_chunks(self._chunks)
@@ -91,6 +115,7 @@ class TrialWriter:
         self.group.attrs.update(
             {"committed": self._committed, "interventions": [list(i) for i in interventions]}
         )
+        self._last_write = time.monotonic()
 
     def _tick_rows(self, ticks: list[Tick]) -> dict[str, np.ndarray]:
         nan = np.full(len(DOFS), np.nan)
@@ -126,20 +151,15 @@ class TrialWriter:
             "chunk_latency_s": np.array([c.latency_s for c in chunks]),
         }
         for name, values in columns.items():
-            if name not in self.group:
-                self.group.create_array(
-                    name,
-                    shape=(0, *values.shape[1:]),
-                    chunks=(LOWDIM_CHUNK, *values.shape[1:]),
-                    dtype=values.dtype,
-                    compressors=_compressor(),
-                )
-                self._committed[name] = 0
-            self.group[name].append(values)
-            self._committed[name] += len(values)
+            if name not in self._arrays:
+                self._create(name, values.shape[1:], values.dtype, LOWDIM_CHUNK)
+            self._write(name, values)
 
     def close(self, summary: dict, interventions: Sequence[tuple[float, str]] = ()) -> None:
+        """Write what is left, cut every array to its rows and mark the trial finished."""
         self.flush(interventions)
+        for name, array in self._arrays.items():
+            array.resize((self._committed[name], *array.shape[1:]))
         self.group.attrs["summary"] = json.loads(json.dumps(summary, default=str))
 
 
