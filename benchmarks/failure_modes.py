@@ -3,8 +3,10 @@ and how the wrist's P/S turned, from `hannes eval` results (no trial store neede
 
 Each trial is sorted by what ended it: lifted; the hand closed more than 0.5 s before the user's
 approach reached the grasp pose (early); it closed around or after arrival and still failed
-(split by whether P/S had turned as planned); or it never closed. The figure places every
-trial's first closing time relative to the arrival, per object, green where it lifted.
+(split by whether P/S had turned as planned); or it never closed: its set-point never passed
+5 units, or (in results that record the set-point's peak) never reached half-closed, the hand
+only wavering near open. The figure places every trial's first closing time relative to the
+arrival, per object, green where it lifted.
 
     .venv/bin/python benchmarks/failure_modes.py --out docs/images/failure_modes.png \\
         seen=runs/reproduce-v4/policy_seen unseen=runs/reproduce-v4/policy_unseen \\
@@ -27,6 +29,15 @@ import numpy as np
 
 EARLY_S = 0.5  # closed this long before the arrival: the grasp cannot have been planned
 NEVER_X = 6.0  # where the figure puts trials whose hand never closed (s after arrival)
+HALF_CLOSED_UNITS = 50.0  # a set-point that never got here was a waver, not a closure
+
+
+def closed(trial: dict) -> bool:
+    """Whether the hand closed at all (results before `hand_peak_units`: passed 5 units)."""
+    extra = trial["extra"]
+    if extra["close_started_s"] is None:
+        return False
+    return extra.get("hand_peak_units", HALF_CLOSED_UNITS) >= HALF_CLOSED_UNITS
 
 
 def outcome(trial: dict) -> str:
@@ -35,7 +46,7 @@ def outcome(trial: dict) -> str:
         return "lifted"
     if trial["sim_invalid"]:
         return "sim_invalid"
-    if extra["close_started_s"] is None:
+    if not closed(trial):
         return "never closed"
     if extra["close_started_s"] < extra["arrival_s"] - EARLY_S:
         return "closed early"
@@ -44,7 +55,7 @@ def outcome(trial: dict) -> str:
 
 def closing_offset(trial: dict) -> float:
     extra = trial["extra"]
-    if extra["close_started_s"] is None:
+    if not closed(trial):
         return NEVER_X
     return extra["close_started_s"] - extra["arrival_s"]
 
@@ -74,8 +85,8 @@ def table(rows, source: str) -> str:
     ]
     for group, name, trials in rows:
         counts = Counter(outcome(t) for t in trials)
-        closed = [closing_offset(t) for t in trials if t["extra"]["close_started_s"] is not None]
-        median = f"{np.median(closed):+.1f}" if closed else "-"
+        offsets = [closing_offset(t) for t in trials if closed(t)]
+        median = f"{np.median(offsets):+.1f}" if offsets else "-"
         cells = " | ".join(str(counts.get(k, 0)) for k in KINDS)
         lines.append(f"| {group} | {name} | {len(trials)} | {cells} | {median} |")
     return "\n".join(lines) + "\n"

@@ -163,16 +163,19 @@ class ClosingOnsets:
     """When the hand's set-point first reached `threshold` (units), and when the closure it
     stayed in to the end began, with the wrist's state then. The wrist is judged at the final
     closure: a hand that wavers past the threshold early and opens again has not started its
-    grasp."""
+    grasp. The set-point's peak tells such a waver (a few units) from a closure (a fist is
+    about 90)."""
 
     def __init__(self, threshold: float):
         self.threshold = threshold
         self.first_s: float | None = None
         self.final_s: float | None = None
         self.final_wrist = None
+        self.peak = 0.0
 
     def update(self, time: float, hand_setpoint: float, wrist) -> None:
         """One tick; `wrist()` gives the wrist's state to keep (called at onsets only)."""
+        self.peak = max(self.peak, hand_setpoint)
         if hand_setpoint < self.threshold:
             self.final_s = self.final_wrist = None
         elif self.final_s is None:
@@ -292,6 +295,7 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     extra.update(
         close_started_s=closing.first_s,
         final_close_s=closing.final_s,
+        hand_peak_units=closing.peak,
         arrival_s=sim.user.arrival_time,
     )
     if writer is not None:

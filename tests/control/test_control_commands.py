@@ -212,9 +212,11 @@ def test_the_wrist_is_judged_at_the_closure_the_hand_ends_in():
     for time, hand in [(0.0, 0), (0.5, 7), (1.0, 3), (1.5, 4), (2.0, 6), (2.5, 30), (3.0, 90)]:
         onsets.update(time, hand, lambda: next(errors))
     assert (onsets.first_s, onsets.final_s, onsets.final_wrist) == (0.5, 2.0, 8.0)
+    assert onsets.peak == 90
     never = ClosingOnsets(threshold=5.0)
     never.update(0.0, 2.0, lambda: 0.0)
     assert (never.first_s, never.final_s, never.final_wrist) == (None, None, None)
+    assert never.peak == 2.0
 
 
 @pytest.mark.parametrize(

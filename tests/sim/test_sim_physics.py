@@ -91,7 +91,13 @@ def test_trials_of_policies_that_never_look_are_the_same_without_the_camera(poli
     assert list((tmp_path / "trials").iterdir())  # the store kept the rendered frames
     for field in ("success", "sim_invalid", "success_time_s", "end"):
         assert getattr(blind, field) == getattr(seeing, field)
-    for key in ("wrist_error_deg", "close_started_s", "final_close_s", "arrival_s"):
+    for key in (
+        "wrist_error_deg",
+        "close_started_s",
+        "final_close_s",
+        "arrival_s",
+        "hand_peak_units",
+    ):
         assert blind.extra[key] == seeing.extra[key]
 
 
