@@ -33,6 +33,9 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
     assert not (out / "run").exists()
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
     assert "not trained in this run" in text and "| wrong-wrist (opposite preset) |" in text
+    # a training stopped before its first epoch was saved leaves a run nothing can resume
+    (out / "run").mkdir()
+    (out / "run" / "config.json").write_text("{}")
     run_pipeline(TINY, out)  # then the policy: the demonstrations and baselines are kept
     timings = json.loads((out / "timings.json").read_text())
     assert {"collect", "train", "validate", "eval policy_seen", "eval naive_seen"} <= set(timings)
