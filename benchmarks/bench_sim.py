@@ -52,19 +52,16 @@ def _frame_times(sim: GraspSim) -> list[float]:
     return times
 
 
-def _eval_speed(record: bool, workers: int = 2) -> dict[str, float]:
-    """`hannes eval` as a user runs it (controller, safety filter): the naive baseline on 12
-    trials that it fails, so that they run to the user's lift or the 10 s end. Not recording,
-    naive's trials render no palm frames (it never looks); recording (the default of `hannes
-    eval`) renders and stores them, as every trial of a policy that looks renders them.
-    Trials/min, and the same normalized to ten-second trials."""
+def _timed_naive_eval(record: bool, workers: int, trials_per_cell: int) -> tuple[float, float]:
+    """Wall minutes of one `hannes eval` of naive on 2 objects x 3 scenarios, and the seconds
+    its trials simulated."""
     with tempfile.TemporaryDirectory() as folder:
         t0 = time.perf_counter()
         report = evaluate(
             "naive",
             SCENARIOS,
             ("004_sugar_box", "035_power_drill"),
-            2,
+            trials_per_cell,
             folder,
             workers=workers,
             videos=0,
@@ -72,11 +69,29 @@ def _eval_speed(record: bool, workers: int = 2) -> dict[str, float]:
             progress=False,
         )
         minutes = (time.perf_counter() - t0) / 60
-    seconds = sum(t["timing"]["duration_s"] for t in report["trials"])
+    return minutes, sum(t["timing"]["duration_s"] for t in report["trials"])
+
+
+def _eval_speed(record: bool, workers: int = 2) -> dict[str, float]:
+    """`hannes eval` as a user runs it (controller, safety filter): naive on trials that it
+    fails, so that they run to the user's lift or the 10 s end. Not recording, naive's trials
+    render no palm frames (it never looks); recording (the default of `hannes eval`) renders
+    and stores them, as every trial of a policy that looks renders them.
+
+    An evaluation pays once for its pool (workers importing, their first GL context), so a
+    short one understates the trial rate of the hundreds of trials that `hannes reproduce`
+    runs. Two evaluations, of 12 and 36 trials, give both: the rate of the 24 trials between
+    them (ten-second trials per minute, the start cancelled out) and the start's cost."""
+    short_min, short_s = _timed_naive_eval(record, workers, 2)
+    long_min, long_s = _timed_naive_eval(record, workers, 6)
+    rate = (long_s - short_s) / 10 / (long_min - short_min)
     frames = "palm frames rendered and stored" if record else "no palm frames"
     return {
-        f"eval trials/min ({workers} workers, {frames})": len(report["trials"]) / minutes,
-        f"ten-second eval trials/min ({workers} workers, {frames})": seconds / 10 / minutes,
+        f"ten-second eval trials/min ({workers} workers, {frames})": rate,
+        f"ten-second eval trials/min, 12 trials with the pool's start ({frames})": short_s
+        / 10
+        / short_min,
+        f"eval start s ({workers} workers, {frames})": 60 * (short_min - short_s / 10 / rate),
     }
 
 

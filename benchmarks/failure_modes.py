@@ -5,7 +5,8 @@ Each trial is sorted by what ended it: lifted; the hand closed more than 0.5 s b
 approach reached the grasp pose (early); it closed around or after arrival and still failed
 (split by whether P/S had turned as planned); or it never closed: its set-point never passed
 5 units, or (in results that record the set-point's peak) never reached half-closed, the hand
-only wavering near open. The figure places every trial's first closing time relative to the
+only wavering near open (split by P/S too: a palm turned the wrong way takes the object out of
+the camera's view). The figure places every trial's first closing time relative to the
 arrival, per object, green where it lifted.
 
     .venv/bin/python benchmarks/failure_modes.py --out docs/images/failure_modes.png \\
@@ -46,11 +47,16 @@ def outcome(trial: dict) -> str:
         return "lifted"
     if trial["sim_invalid"]:
         return "sim_invalid"
-    if not closed(trial):
-        return "never closed"
-    if extra["close_started_s"] < extra["arrival_s"] - EARLY_S:
-        return "closed early"
-    return "on time, P/S on plan" if extra["ps_turn"] == "on plan" else "on time, P/S off plan"
+    if closed(trial):
+        if extra["close_started_s"] < extra["arrival_s"] - EARLY_S:
+            return "closed early"
+        return f"on time, {_wrist(trial)}"
+    return f"never closed, {_wrist(trial)}"
+
+
+def _wrist(trial: dict) -> str:
+    """A hand that never closed may be a wrist that turned the palm, and the camera, away."""
+    return "P/S on plan" if trial["extra"]["ps_turn"] == "on plan" else "P/S off plan"
 
 
 def closing_offset(trial: dict) -> float:
@@ -71,8 +77,8 @@ def load(groups: list[str]) -> list[tuple[str, str, list[dict]]]:
     return rows
 
 
-KINDS = ("lifted", "closed early", "never closed", "on time, P/S on plan")
-KINDS += ("on time, P/S off plan", "sim_invalid")
+KINDS = ("lifted", "closed early", "never closed, P/S on plan", "never closed, P/S off plan")
+KINDS += ("on time, P/S on plan", "on time, P/S off plan", "sim_invalid")
 
 
 def table(rows, source: str) -> str:
@@ -101,14 +107,19 @@ def figure(rows, out: Path, title: str) -> None:
         for t in trials:
             x = closing_offset(t)
             colour = "tab:green" if t["success"] else "tab:red"
-            ax.scatter(x, y + rng.uniform(-0.25, 0.25), s=12, color=colour, alpha=0.7)
+            marker = "x" if _wrist(t) == "P/S off plan" else "o"
+            ax.scatter(
+                x, y + rng.uniform(-0.25, 0.25), s=12, color=colour, marker=marker, alpha=0.7
+            )
     ax.axvline(0, color="black", lw=0.8)
     ax.axvline(-EARLY_S, color="grey", lw=0.8, ls="--")
     ax.set_yticks(range(len(rows)), labels, fontsize=7)
     ax.invert_yaxis()
     ax.set_xlim(-4, NEVER_X + 0.5)
     ax.set_xticks([*range(-4, 6), NEVER_X], [*map(str, range(-4, 6)), "never"])
-    ax.set_xlabel("hand started closing, s from the user's arrival at the grasp pose")
+    ax.set_xlabel(
+        "hand started closing, s from the user's arrival at the grasp pose (x: P/S off plan)"
+    )
     ax.set_title("\n".join(textwrap.fill(line, 90) for line in title.splitlines()), fontsize=9)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
