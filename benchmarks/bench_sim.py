@@ -85,12 +85,11 @@ def _eval_speed(record: bool, workers: int = 2) -> dict[str, float]:
     short_min, short_s = _timed_naive_eval(record, workers, 2)
     long_min, long_s = _timed_naive_eval(record, workers, 6)
     rate = (long_s - short_s) / 10 / (long_min - short_min)
+    short_rate = short_s / 10 / short_min
     frames = "palm frames rendered and stored" if record else "no palm frames"
     return {
         f"ten-second eval trials/min ({workers} workers, {frames})": rate,
-        f"ten-second eval trials/min, 12 trials with the pool's start ({frames})": short_s
-        / 10
-        / short_min,
+        f"ten-second eval trials/min, 12 trials with the pool's start ({frames})": short_rate,
         f"eval start s ({workers} workers, {frames})": 60 * (short_min - short_s / 10 / rate),
     }
 

@@ -47,16 +47,18 @@ def outcome(trial: dict) -> str:
         return "lifted"
     if trial["sim_invalid"]:
         return "sim_invalid"
+    wrist = "P/S on plan" if ps_on_plan(trial) else "P/S off plan"
     if closed(trial):
         if extra["close_started_s"] < extra["arrival_s"] - EARLY_S:
             return "closed early"
-        return f"on time, {_wrist(trial)}"
-    return f"never closed, {_wrist(trial)}"
+        return f"on time, {wrist}"
+    return f"never closed, {wrist}"
 
 
-def _wrist(trial: dict) -> str:
-    """A hand that never closed may be a wrist that turned the palm, and the camera, away."""
-    return "P/S on plan" if trial["extra"]["ps_turn"] == "on plan" else "P/S off plan"
+def ps_on_plan(trial: dict) -> bool:
+    """Whether P/S turned as planned: a palm turned away also takes the object out of the
+    camera's view, so a hand that never closed is split by it too."""
+    return trial["extra"]["ps_turn"] == "on plan"
 
 
 def closing_offset(trial: dict) -> float:
@@ -107,7 +109,7 @@ def figure(rows, out: Path, title: str) -> None:
         for t in trials:
             x = closing_offset(t)
             colour = "tab:green" if t["success"] else "tab:red"
-            marker = "x" if _wrist(t) == "P/S off plan" else "o"
+            marker = "o" if ps_on_plan(t) else "x"
             ax.scatter(
                 x, y + rng.uniform(-0.25, 0.25), s=12, color=colour, marker=marker, alpha=0.7
             )

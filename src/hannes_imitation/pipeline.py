@@ -27,7 +27,7 @@ from .evaluate import evaluate, format_rate
 from .policy.config import preset
 from .provenance import machine_label
 from .tasks import SCENARIOS, SEEN_OBJECTS, UNSEEN_OBJECTS
-from .train import BEST, LAST, STATE_FILE, train
+from .train import BEST, resumable, train
 from .validate import format_summary, validate
 
 
@@ -139,7 +139,7 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
     config = preset(plan.preset).with_overrides(list(plan.overrides))
 
     def train_or_resume() -> None:
-        resume = (run / LAST / STATE_FILE).is_file()
+        resume = resumable(run)
         if not resume and run.exists():
             shutil.rmtree(run)  # stopped before its first epoch was saved: nothing to resume
         train(None if resume else training_store, run, None if resume else config, resume=resume)

@@ -61,6 +61,12 @@ VAL_SEED_OFFSET = 1_000_003  # validation noise: fixed per run, independent of t
 PROCESS_GROUP_TIMEOUT_S = 2 * 3600  # the other processes wait while the main one validates
 
 
+def resumable(run_dir: Path) -> bool:
+    """Whether `run_dir` holds a saved epoch to resume from (a run stopped before its first
+    epoch holds none)."""
+    return (run_dir / LAST / STATE_FILE).is_file()
+
+
 @dataclass
 class TrainResult:
     run_dir: Path
@@ -142,7 +148,7 @@ class _Run:
 
         self.dir = run_dir
         if resume:
-            if not (run_dir / LAST / STATE_FILE).is_file():
+            if not resumable(run_dir):
                 raise HannesError(f"{run_dir} holds no resumable run (no {LAST}/{STATE_FILE})")
             recorded = json.loads((run_dir / RUN_FILE).read_text())
             dataset = dataset or recorded["dataset"]
