@@ -19,7 +19,7 @@ from .extras import require_extra
 from .pipeline import Plan, machine, run_demo, run_pipeline
 from .policy.config import PRESETS, PolicyConfig, preset
 from .results_doc import write_results
-from .sim.commands import add_perturb_args
+from .sim.commands import add_perturb_args, add_tall_share_arg, check_tall_share
 from .tasks import parse_scenarios
 from .train import train
 from .validate import format_summary, validate
@@ -168,6 +168,7 @@ def _cmd_reproduce(args) -> int:
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,
+        tall_share=args.tall_share,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
         policy=not args.baselines_only,
@@ -179,6 +180,7 @@ def _cmd_reproduce(args) -> int:
         raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
     if plan.random_shapes < 0 or plan.shape_demos < 1:
         raise HannesError("--random-shapes must be 0 or more and --shape-demos at least 1")
+    check_tall_share(plan.tall_share)
     if plan.objects_file:  # a bad file is refused now, not after an hour of collection
         from .sim.objects import load_objects_file
 
@@ -219,6 +221,7 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
     reproduce.add_argument(
         "--printed-shapes", action="store_true", help="the random shapes wrapped in random prints"
     )
+    add_tall_share_arg(reproduce)
     reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
     reproduce.add_argument(
         "--seen-trials", type=int, default=None, help="on the seen objects (default: --trials)"

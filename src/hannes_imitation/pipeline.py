@@ -47,6 +47,7 @@ class Plan:
     random_shapes: int = 0
     shape_demos: int = 1
     printed_shapes: bool = False  # wrapped in random prints, as the YCB objects are
+    tall_share: float | None = None  # of the shapes taken from the side (None: their own mix)
     preset: str = "cpu-small"
     overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
     trials: int = 10  # closed-loop trials per object and scenario for the policies (unseen)
@@ -208,7 +209,9 @@ def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
     training = out / "training.zarr"
 
     def collect_shapes() -> None:
-        write_random_objects(plan.random_shapes, plan.seed, shapes_file, plan.printed_shapes)
+        write_random_objects(
+            plan.random_shapes, plan.seed, shapes_file, plan.printed_shapes, plan.tall_share
+        )
         collect(
             plan.scenarios,
             list(load_objects_file(shapes_file)),

@@ -314,6 +314,10 @@ def _policy_paragraph(out: Path, plan: dict) -> list[str]:
     ]
 
 
+def _tall_share(share: float | None) -> str:
+    return "" if share is None else f" ({round(100 * share)} % of them taken from the side)"
+
+
 def _design(plan: dict) -> str:
     """The dataset and the trials behind every figure of the page."""
     if plan.get("policy", True):
@@ -335,7 +339,8 @@ def _design(plan: dict) -> str:
     if plan.get("random_shapes"):
         recovery += (
             f"; joined for training only: {plan['random_shapes']} random "
-            f"{'printed ' if plan.get('printed_shapes') else ''}shapes x "
+            f"{'printed ' if plan.get('printed_shapes') else ''}shapes"
+            f"{_tall_share(plan.get('tall_share'))} x "
             f"{plan.get('shape_demos', 1)} per scenario (`sim/random_objects.py`, seed "
             f"{plan.get('seed', 0)}), so the policy rows are not the paper's design"
         )

@@ -437,6 +437,29 @@ def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path
     assert all(o.print_look is not None for o in load_objects_file(printed).values())
 
 
+def test_tall_share_sets_how_many_shapes_the_planner_takes_from_the_side(tmp_path):
+    from hannes_imitation.sim.grasp import TALL_OBJECT
+    from hannes_imitation.sim.random_objects import random_objects, write_random_objects
+
+    def side_grasps(share):
+        path = write_random_objects(40, 3, tmp_path / f"{share}.json", tall_share=share)
+        return sum(2 * o.half_extents()[2] >= TALL_OBJECT for o in load_objects_file(path).values())
+
+    assert (side_grasps(0.0), side_grasps(1.0)) == (0, 40)
+    assert 14 <= side_grasps(0.6) <= 34  # 24 expected; binomial sd 3.1
+    assert random_objects(40, 3, tall_share=None) == random_objects(40, 3)  # earlier runs kept
+
+
+def test_a_tall_share_outside_0_1_is_refused_in_one_line(tmp_path, capsys):
+    from hannes_imitation.cli import main
+
+    out = tmp_path / "shapes.json"
+    assert main(["sim", "random-objects", "--tall-share", "1.5", "--out", str(out)]) == 2
+    assert "--tall-share" in capsys.readouterr().err and not out.exists()
+    assert main(["reproduce", "--tall-share", "nan", "--out", str(tmp_path / "run")]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0 and not (tmp_path / "run").exists()
+
+
 def test_printed_random_objects_keep_the_plain_shapes_and_round_trip(tmp_path):
     from hannes_imitation.sim.random_objects import random_objects, write_random_objects
 

@@ -57,11 +57,29 @@ def _cmd_random_objects(args) -> int:
 
     if args.count < 1:
         raise HannesError(f"--count must be >= 1, got {args.count}")
-    out = write_random_objects(args.count, args.seed, args.out, printed=args.printed)
+    check_tall_share(args.tall_share)
+    out = write_random_objects(args.count, args.seed, args.out, args.printed, args.tall_share)
     names = ",".join(load_objects_file(out))  # checks every object as collect will load it
     print(f"{args.count} random objects -> {out}")
     print(f"collect them: hannes sim collect --objects-file {out} --objects {names} --out STORE")
     return 0
+
+
+def add_tall_share_arg(parser: argparse.ArgumentParser) -> None:
+    """The share of random shapes that stand tall, for every command that draws them."""
+    parser.add_argument(
+        "--tall-share",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="share (0-1) of the random shapes tall enough to be taken from the side "
+        "(default: the primitives' own mix, about a third)",
+    )
+
+
+def check_tall_share(share: float | None) -> None:
+    if share is not None and not 0.0 <= share <= 1.0:
+        raise HannesError(f"--tall-share must be between 0 and 1, got {share}")
 
 
 def add_perturb_args(parser: argparse.ArgumentParser) -> None:
@@ -145,4 +163,5 @@ def register(commands: argparse._SubParsersAction) -> None:
     shapes.add_argument(
         "--printed", action="store_true", help="wrap each shape in a random print (label, text)"
     )
+    add_tall_share_arg(shapes)
     shapes.set_defaults(func=_cmd_random_objects)

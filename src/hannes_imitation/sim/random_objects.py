@@ -9,6 +9,10 @@ grasps, of a random colour and a density of common household goods, optionally w
 random print (label, moulded plastic or fruit skin with a title) instead of one plain colour, as
 the YCB objects are. `hannes sim collect --objects-file` collects expert demonstrations on them
 like on any user object.
+
+Left to themselves the primitives stand tall (taken from the side, `grasp.TALL_OBJECT`) about a
+third of the time, and the learned policy's wrist then leans to the top grasp on new tall
+objects (docs/ablations.md, finding 25); `tall_share` sets that share instead.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..folders import write_text_atomically
+from .grasp import TALL_OBJECT
 from .objects import Primitive
 
 # half-sizes (m) per primitive, drawn uniformly: the span of the YCB objects the hand grasps
@@ -74,18 +79,44 @@ def random_object(rng: np.random.Generator, name: str) -> dict:
     }
 
 
-def random_objects(count: int, seed: int, printed: bool = False) -> list[dict]:
-    """`count` random objects; `printed` wraps each in a print instead of a plain colour."""
+def stands_tall(obj: dict) -> bool:
+    """Whether the grasp planner takes this one-primitive object from the side."""
+    p = obj["primitives"][0]
+    quat = tuple(p.get("quat", (1.0, 0.0, 0.0, 0.0)))
+    low, high = Primitive(p["type"], tuple(p["size"]), quat=quat).bounds()
+    return bool(high[2] - low[2] >= TALL_OBJECT)
+
+
+def random_objects(
+    count: int, seed: int, printed: bool = False, tall_share: float | None = None
+) -> list[dict]:
+    """`count` random objects; `printed` wraps each in a print instead of a plain colour.
+    `tall_share`: each object stands tall with this probability (drawn again until it does or
+    does not); None keeps the primitives' own mix, and the objects of earlier runs."""
     rng = np.random.default_rng(seed)
-    objects = [random_object(rng, f"random_{seed}_{i:03d}") for i in range(count)]
+    objects = []
+    for i in range(count):
+        name = f"random_{seed}_{i:03d}"
+        obj = random_object(rng, name)
+        if tall_share is not None:
+            tall = bool(rng.random() < tall_share)
+            while stands_tall(obj) != tall:
+                obj = random_object(rng, name)
+        objects.append(obj)
     for obj in objects if printed else ():
         obj["print"] = random_print(obj["name"])
     return objects
 
 
-def write_random_objects(count: int, seed: int, out: str | Path, printed: bool = False) -> Path:
+def write_random_objects(
+    count: int,
+    seed: int,
+    out: str | Path,
+    printed: bool = False,
+    tall_share: float | None = None,
+) -> Path:
     """Write `count` random objects to `out` (atomically) and return its path."""
     out = Path(out)
-    objects = random_objects(count, seed, printed)
+    objects = random_objects(count, seed, printed, tall_share)
     write_text_atomically(out, json.dumps(objects, indent=2) + "\n")
     return out
