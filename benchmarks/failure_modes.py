@@ -123,18 +123,33 @@ def figure(rows, out: Path, title: str) -> None:
         "hand started closing, s from the user's arrival at the grasp pose (x: P/S off plan)"
     )
     ax.set_title("\n".join(textwrap.fill(line, 90) for line in title.splitlines()), fontsize=9)
+    save_figure(fig, out)
+
+
+def save_figure(fig, out: Path) -> None:
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("groups", nargs="+", help="GROUP=EVAL_FOLDER (a results.json inside)")
+def report_parser(doc: str, inputs: str, inputs_help: str, title: str):
+    """The command line of a figure-and-table report over evaluation folders."""
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument(inputs, nargs="+", help=inputs_help)
     parser.add_argument("--out", type=Path, required=True, help="the figure (PNG)")
     parser.add_argument("--table", type=Path, help="also write the table here (Markdown)")
-    parser.add_argument("--title", default="Diffusion Policy: when the hand started closing")
+    parser.add_argument("--title", default=title)
+    return parser
+
+
+def main() -> None:
+    parser = report_parser(
+        __doc__,
+        "groups",
+        "GROUP=EVAL_FOLDER (a results.json inside)",
+        "Diffusion Policy: when the hand started closing",
+    )
     args = parser.parse_args()
     rows = load(args.groups)
     figure(rows, args.out, args.title + "\n(green: lifted, red: failed; dashed: 0.5 s early)")

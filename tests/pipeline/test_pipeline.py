@@ -10,6 +10,7 @@ from dataclasses import replace
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.pipeline import Plan, run_pipeline, summary_table
 from hannes_imitation.results_doc import write_results
+from hannes_imitation.sim.random_objects import stands_tall
 
 TINY = Plan(
     objects=("013_apple",),
@@ -80,7 +81,7 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
 
 def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path):
     out = tmp_path / "reproduce"
-    plan = replace(TINY, perturb_hand=0.0, random_shapes=2, printed_shapes=True)
+    plan = replace(TINY, perturb_hand=0.0, random_shapes=2, printed_shapes=True, tall_share=1.0)
     run_pipeline(plan, out)
     paper, shapes = DatasetStore(out / "dataset.zarr"), DatasetStore(out / "shapes.zarr")
     training = DatasetStore(out / "training.zarr")
@@ -93,5 +94,6 @@ def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path)
     trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
     assert {trial["object_name"] for trial in trials} == {"013_apple"}
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
-    assert "2 random printed shapes x 1 per scenario" in text
-    assert all("print" in shape for shape in json.loads((out / "random_objects.json").read_text()))
+    assert "2 random printed shapes (100 % of them taken from the side) x 1 per scenario" in text
+    drawn = json.loads((out / "random_objects.json").read_text())
+    assert all("print" in shape and stands_tall(shape) for shape in drawn)
