@@ -438,12 +438,12 @@ def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path
 
 
 def test_tall_share_sets_how_many_shapes_the_planner_takes_from_the_side(tmp_path):
-    from hannes_imitation.sim.grasp import TALL_OBJECT
+    from hannes_imitation.sim.grasp import taken_from_side
     from hannes_imitation.sim.random_objects import random_objects, write_random_objects
 
     def side_grasps(share):
         path = write_random_objects(40, 3, tmp_path / f"{share}.json", tall_share=share)
-        return sum(2 * o.half_extents()[2] >= TALL_OBJECT for o in load_objects_file(path).values())
+        return sum(taken_from_side(o.half_extents()) for o in load_objects_file(path).values())
 
     assert (side_grasps(0.0), side_grasps(1.0)) == (0, 40)
     assert 14 <= side_grasps(0.6) <= 34  # 24 expected; binomial sd 3.1

@@ -85,6 +85,11 @@ def _preset_approach(kind: str, scene: SceneInfo, up: np.ndarray) -> tuple[np.nd
     return rot_x(scene.tilt_roll) @ rot_y(scene.tilt_pitch) @ np.array([0, 1.0, 0]), 0.0
 
 
+def taken_from_side(half_extents) -> bool:
+    """Whether an object of these half-extents (m) is tall enough for a side grasp."""
+    return bool(2 * half_extents[2] >= TALL_OBJECT)
+
+
 def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
     """The grasp for the object of `scene` with the user's forearm at `yaw`, `pitch`."""
     half = np.array(scene.half_extents)
@@ -94,8 +99,7 @@ def plan_grasp(scene: SceneInfo, yaw: float, pitch: float) -> GraspPlan:
     up = rotation[:, 2]
     # the grasp aims at where the object's volume is, not at its bounding box's centre
     centre = scene.object_pos + rotation @ np.array([*scene.centroid_xy, 0.0])
-    tall = 2 * half[2] >= TALL_OBJECT
-    kind = "handle" if scene.handle is not None else "side" if tall else "top"
+    kind = "handle" if scene.handle is not None else "side" if taken_from_side(half) else "top"
     normal, ps_hint = _preset_approach(kind, scene, up)
     if kind == "handle":  # palm against the bar, fingers round it
         bar = scene.object_pos + rotation @ scene.handle

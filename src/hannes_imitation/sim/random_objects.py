@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ..folders import write_text_atomically
-from .grasp import TALL_OBJECT
+from .grasp import taken_from_side
 from .objects import Primitive
 
 # half-sizes (m) per primitive, drawn uniformly: the span of the YCB objects the hand grasps
@@ -84,7 +84,7 @@ def stands_tall(obj: dict) -> bool:
     p = obj["primitives"][0]
     quat = tuple(p.get("quat", (1.0, 0.0, 0.0, 0.0)))
     low, high = Primitive(p["type"], tuple(p["size"]), quat=quat).bounds()
-    return bool(high[2] - low[2] >= TALL_OBJECT)
+    return taken_from_side((high - low) / 2)
 
 
 def random_objects(
