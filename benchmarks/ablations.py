@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from hannes_imitation.data.store import DatasetStore, building_store
+from hannes_imitation.data.windows import observation_steps
 from hannes_imitation.evaluate import evaluate
 from hannes_imitation.folders import file_written_atomically, write_text_atomically
 from hannes_imitation.policy.checkpoint import load_policy, save_policy
@@ -261,11 +262,8 @@ def offline(policy, demos: dict[str, np.ndarray]) -> dict:
     """The hand action's error and spread over sampling seeds on the held-out replays."""
     import torch
 
-    lags = np.array(policy.config.obs_lags)
     index = np.arange(len(demos["episode"]))
-    starts = episode_starts(demos["episode"])
-    # observation window of step t: the steps `obs_lags` before it, repeated at the start
-    window = np.maximum(index[:, None] - lags[None], starts[:, None])
+    window = observation_steps(index, policy.config.obs_lags, episode_starts(demos["episode"]))
     images = torch.from_numpy(demos["images"][window]).permute(0, 1, 4, 2, 3)
     encoders = torch.from_numpy(demos["encoders"][window]).float()
     hands = []

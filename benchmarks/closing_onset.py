@@ -24,10 +24,15 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
-from failure_modes import report_parser, save_figure
+from failure_modes import report_parser, save_figure, write_report
 
 from hannes_imitation.data.store import DatasetStore
-from hannes_imitation.data.windows import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY
+from hannes_imitation.data.windows import (
+    ACTION_KEYS,
+    ENCODER_KEYS,
+    IMAGE_KEY,
+    observation_steps,
+)
 from hannes_imitation.policy.checkpoint import load_policy
 
 ONSET_UNITS = 5.0  # the expert's hand reference above this: closing has started
@@ -36,8 +41,7 @@ STEPS = np.arange(-8, 7)  # control steps around the onset (20 Hz)
 
 def hand_actions(policy, images, encoders, steps: np.ndarray) -> np.ndarray:
     """The policy's first executed hand action with its newest observation at each step."""
-    lags = np.array(policy.config.obs_lags)
-    index = torch.from_numpy(np.maximum(steps[:, None] - lags[None, :], 0))
+    index = torch.from_numpy(observation_steps(steps, policy.config.obs_lags))
     generator = torch.Generator("cpu").manual_seed(0)
     chunk = policy.predict(images[index], torch.from_numpy(encoders)[index], generator)
     return chunk.executed.float().numpy()[:, 0, 0]
@@ -114,10 +118,7 @@ def main() -> None:
     policy = load_policy(args.checkpoint, "cpu")
     traces = around_onsets(policy, [Path(s) for s in args.stores])
     figure(traces, args.out, args.title)
-    text = table(traces)
-    if args.table:
-        args.table.write_text(text)
-    print(text)
+    write_report(table(traces), args.table)
 
 
 if __name__ == "__main__":

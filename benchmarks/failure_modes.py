@@ -143,6 +143,13 @@ def report_parser(doc: str, inputs: str, inputs_help: str, title: str):
     return parser
 
 
+def write_report(text: str, path: Path | None) -> None:
+    """Print a report's Markdown table, and write it to `--table` where one was given."""
+    if path:
+        path.write_text(text)
+    print(text)
+
+
 def main() -> None:
     parser = report_parser(
         __doc__,
@@ -153,10 +160,7 @@ def main() -> None:
     args = parser.parse_args()
     rows = load(args.groups)
     figure(rows, args.out, args.title + "\n(green: lifted, red: failed; dashed: 0.5 s early)")
-    text = table(rows, ", ".join(g.partition("=")[2] for g in args.groups))
-    if args.table:
-        args.table.write_text(text)
-    print(text)
+    write_report(table(rows, ", ".join(g.partition("=")[2] for g in args.groups)), args.table)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from failure_modes import report_parser, save_figure
+from failure_modes import report_parser, save_figure, write_report
 
 GROUPS = ("seen", "unseen", "user")
 TOP_PLAN_DEG = 45.0  # a plan nearer 90° than 0°: the palm-down preset of a top grasp
@@ -115,10 +115,7 @@ def main() -> None:
         name, _, folder = spec.partition("=")
         runs[name] = counts(Path(folder))
     figure(runs, args.out, args.title + "\n(numbers: trials per bar)")
-    text = table(runs)
-    if args.table:
-        args.table.write_text(text)
-    print(text)
+    write_report(table(runs), args.table)
 
 
 if __name__ == "__main__":

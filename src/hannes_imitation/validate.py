@@ -77,6 +77,8 @@ def predict_episode(policy, store, episode: int, generator, device, batch_size: 
     """Executed actions for every step with To observations; recorded actions to match."""
     import torch
 
+    from .data.windows import observation_steps
+
     c = policy.config
     data = store.episode(episode, (IMAGE_KEY, *ENCODER_KEYS, *ACTION_KEYS))
     length = len(data[IMAGE_KEY])
@@ -84,8 +86,7 @@ def predict_episode(policy, store, episode: int, generator, device, batch_size: 
     encoders = torch.from_numpy(np.concatenate([data[k] for k in ENCODER_KEYS], 1))
     actions = np.concatenate([data[k] for k in ACTION_KEYS], 1)
     newest = np.arange(c.obs_steps - 1, length)  # the newest observation of each window
-    # older observations before the episode's start repeat its first step, as in training
-    obs_index = np.maximum(newest[:, None] - np.array(c.obs_lags)[None, :], 0)
+    obs_index = observation_steps(newest, c.obs_lags)
     predicted = []
     for lo in range(0, len(newest), batch_size):
         idx = torch.from_numpy(obs_index[lo : lo + batch_size])

@@ -15,6 +15,7 @@ from hannes_imitation.data.windows import (
     episode_windows,
     frames_in_memory,
     observation_offsets,
+    observation_steps,
     split_episodes,
     window_starts,
 )
@@ -27,6 +28,20 @@ def test_window_starts_pad_before_to_minus_one_and_after_ta_minus_one():
     starts = window_starts(20, obs_steps=2, horizon=8, action_steps=4)
     assert starts[0] == -1 and starts[-1] == 20 - 8 + 3
     assert len(starts) == 20 - 3  # the authors' L - 3 windows per episode
+
+
+def test_inference_observes_the_steps_a_training_window_observes():
+    """Offline inference indexes by the newest step; training by the window's start: both see
+    the same steps, the episode's first standing in before it."""
+    starts = window_starts(12, obs_steps=2, horizon=8, action_steps=4)
+    training = np.clip(starts[:, None] + observation_offsets(2, 3)[None], 0, None)
+    lags = (3, 0)  # PolicyConfig(obs_steps=2, obs_stride=3).obs_lags
+    np.testing.assert_array_equal(observation_steps(starts + 1, lags), training)
+    # per-window episode starts: a second episode from store row 12 pads with row 12
+    np.testing.assert_array_equal(
+        observation_steps(np.array([1, 13, 14]), lags, np.array([0, 12, 12])),
+        [[0, 1], [12, 13], [12, 14]],
+    )
 
 
 def test_windows_at_episode_edges_repeat_the_edge_steps(tmp_path):

@@ -44,6 +44,14 @@ def observation_offsets(obs_steps: int, obs_stride: int = 1) -> np.ndarray:
     return obs_steps - 1 - obs_stride * np.arange(obs_steps - 1, -1, -1)
 
 
+def observation_steps(newest, lags, first=0) -> np.ndarray:
+    """(N, To) steps observed by windows whose newest observation is at `newest` (N,): `lags`
+    steps before it, oldest first; steps before `first` (an episode's first step, scalar or per
+    window) repeat it, the padding training sees."""
+    steps = np.asarray(newest)[:, None] - np.asarray(lags)[None, :]
+    return np.maximum(steps, np.reshape(first, (-1, 1)))
+
+
 def window_starts(length: int, obs_steps: int, horizon: int, action_steps: int) -> np.ndarray:
     """Window starts relative to the episode's first step (negative: padded before)."""
     pad_before, pad_after = obs_steps - 1, action_steps - 1
