@@ -16,6 +16,7 @@ around it, per object, as recorded and with the hand encoder held at its start v
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -34,6 +35,7 @@ from hannes_imitation.data.windows import (
     observation_steps,
 )
 from hannes_imitation.policy.checkpoint import load_policy
+from hannes_imitation.provenance import machine_label, policy_label
 
 ONSET_UNITS = 5.0  # the expert's hand reference above this: closing has started
 STEPS = np.arange(-8, 7)  # control steps around the onset (20 Hz)
@@ -117,7 +119,8 @@ def main() -> None:
     args = parser.parse_args()
     policy = load_policy(args.checkpoint, "cpu")
     traces = around_onsets(policy, [Path(s) for s in args.stores])
-    figure(traces, args.out, args.title)
+    label = f"{args.checkpoint}: {policy_label(args.checkpoint)}; {machine_label()}"
+    figure(traces, args.out, f"{args.title}\n{textwrap.fill(label, 80)}")
     write_report(table(traces), args.table)
 
 

@@ -41,6 +41,10 @@ def policy_label(policy: str) -> str:
     )
     if config.get("obs_stride", 1) != 1:  # the paper observes consecutive frames
         label += f", frames {config['obs_stride']} steps apart"
+    if config.get("crop_shape"):  # training augmentations (none in the paper)
+        label += ", random crops"
+    if config.get("colour_jitter") or config.get("hue_jitter"):
+        label += ", colour jitter"
     if "epoch" in trained:
         label += f", {trained['epoch']} epochs ({trained['metrics']['step']} steps)"
     return label

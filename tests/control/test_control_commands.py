@@ -244,4 +244,7 @@ def test_figures_name_a_checkpoint_by_what_it_is(tmp_path):
     config["obs_stride"] = 4  # frames further apart than the paper's consecutive ones
     (tmp_path / "policy.json").write_text(json.dumps({"config": config, "extra": extra}))
     assert ", frames 4 steps apart, 3 epochs" in policy_label(str(tmp_path))
+    config["colour_jitter"] = 0.4  # trained on other colours: a different checkpoint
+    (tmp_path / "policy.json").write_text(json.dumps({"config": config, "extra": extra}))
+    assert ", frames 4 steps apart, colour jitter, 3 epochs" in policy_label(str(tmp_path))
     assert policy_label("naive") == "naive"
