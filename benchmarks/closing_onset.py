@@ -25,6 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+import torch.nn.functional as F
 from failure_modes import report_parser, save_figure, write_report
 
 from hannes_imitation.data.store import DatasetStore
@@ -49,8 +50,25 @@ def hand_actions(policy, images, encoders, steps: np.ndarray) -> np.ndarray:
     return chunk.executed.float().numpy()[:, 0, 0]
 
 
-def around_onsets(policy, stores: list[Path]) -> dict[str, dict[str, list[np.ndarray]]]:
-    """object -> {"expert", "policy", "encoder held"} -> one trace over STEPS per episode."""
+def zoomed(images: torch.Tensor, factor: float) -> torch.Tensor:
+    """(N, 3, H, W) uint8 frames with their centre magnified `factor` times, as if the palm were
+    nearer the object (or the object larger): the probe of whether the closing decision rests
+    on how large the object looks."""
+    if factor == 1.0:
+        return images
+    height, width = images.shape[-2:]
+    h, w = round(height / factor), round(width / factor)
+    top, left = (height - h) // 2, (width - w) // 2
+    centre = images[..., top : top + h, left : left + w].float()
+    size = (height, width)
+    return F.interpolate(centre, size=size, mode="bilinear", antialias=True).round().byte()
+
+
+def around_onsets(
+    policy, stores: list[Path], zoom: float = 1.0
+) -> dict[str, dict[str, list[np.ndarray]]]:
+    """object -> {"expert", "policy", "encoder held"} -> one trace over STEPS per episode, the
+    frames magnified `zoom` times."""
     out: dict[str, dict[str, list[np.ndarray]]] = {}
     for path in stores:
         store = DatasetStore(path)
@@ -61,7 +79,7 @@ def around_onsets(policy, stores: list[Path]) -> dict[str, dict[str, list[np.nda
             if not len(rising):
                 continue
             steps = np.clip(rising[0] + STEPS, 0, len(reference) - 1)
-            images = torch.from_numpy(data[IMAGE_KEY]).permute(0, 3, 1, 2)
+            images = zoomed(torch.from_numpy(data[IMAGE_KEY]).permute(0, 3, 1, 2), zoom)
             encoders = np.concatenate([data[k] for k in ENCODER_KEYS], 1)
             held = encoders.copy()
             held[:, 0] = encoders[0, 0]
@@ -116,10 +134,21 @@ def main() -> None:
         "Offline: the policy's hand around the expert's closing onset",
     )
     parser.add_argument("--checkpoint", required=True, help="run/checkpoints/best")
+    parser.add_argument(
+        "--zoom",
+        type=float,
+        default=1.0,
+        help="magnify the frames' centre this many times (>= 1): does the object's apparent "
+        "size start the closing?",
+    )
     args = parser.parse_args()
+    if args.zoom < 1.0:
+        parser.error(f"--zoom must be at least 1, not {args.zoom:g}")
     policy = load_policy(args.checkpoint, "cpu")
-    traces = around_onsets(policy, [Path(s) for s in args.stores])
+    traces = around_onsets(policy, [Path(s) for s in args.stores], args.zoom)
     label = f"{args.checkpoint}: {policy_label(args.checkpoint)}; {machine_label()}"
+    if args.zoom != 1.0:
+        label = f"frames magnified {args.zoom:g}x; {label}"
     figure(traces, args.out, f"{args.title}\n{textwrap.fill(label, 80)}")
     write_report(table(traces), args.table)
 
