@@ -95,9 +95,10 @@ def figure(runs: dict[str, dict], out: Path, title: str) -> None:
             "side grasps (P/S planned near 0°)" if kind == "side" else "top grasps (near 90°)",
             fontsize=9,
         )
-        ax.set_ylim(0, 105)
+        ax.set_ylim(0, 128)  # room above the bars for the legend
+        ax.set_yticks(range(0, 101, 20))
     axes[0].set_ylabel("wrist right when closing, % of trials")
-    axes[0].legend(fontsize=7, loc="upper right")
+    axes[0].legend(fontsize=7, loc="upper center", ncol=4)
     fig.suptitle(title, fontsize=9)
     save_figure(fig, out)
 
