@@ -35,11 +35,18 @@ from hannes_imitation.data.windows import (
     IMAGE_KEY,
     observation_steps,
 )
+from hannes_imitation.device import CONTROL_PERIOD_S
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.provenance import machine_label, policy_label
 
 ONSET_UNITS = 5.0  # the expert's hand reference above this: closing has started
-STEPS = np.arange(-8, 7)  # control steps around the onset (20 Hz)
+STEPS = np.arange(-8, 7)  # control steps around the onset
+
+
+def onset_step(reference: np.ndarray) -> int | None:
+    """The first step where the expert's hand reference is above ONSET_UNITS, None if never."""
+    rising = np.flatnonzero(reference > ONSET_UNITS)
+    return int(rising[0]) if len(rising) else None
 
 
 def hand_actions(policy, images, encoders, steps: np.ndarray) -> np.ndarray:
@@ -75,10 +82,10 @@ def around_onsets(
         for episode in range(store.n_episodes):
             data = store.episode(episode, (IMAGE_KEY, *ENCODER_KEYS, *ACTION_KEYS))
             reference = data[ACTION_KEYS[0]][:, 0]
-            rising = np.flatnonzero(reference > ONSET_UNITS)
-            if not len(rising):
+            onset = onset_step(reference)
+            if onset is None:
                 continue
-            steps = np.clip(rising[0] + STEPS, 0, len(reference) - 1)
+            steps = np.clip(onset + STEPS, 0, len(reference) - 1)
             images = zoomed(torch.from_numpy(data[IMAGE_KEY]).permute(0, 3, 1, 2), zoom)
             encoders = np.concatenate([data[k] for k in ENCODER_KEYS], 1)
             held = encoders.copy()
@@ -112,7 +119,7 @@ def table(traces: dict) -> str:
 
 def figure(traces: dict, out: Path, title: str) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    seconds = STEPS / 20.0
+    seconds = STEPS * CONTROL_PERIOD_S
     for name, t in traces.items():
         line = ax.plot(seconds, np.mean(t["policy"], 0), lw=1.6, label=f"{name}: policy")[0]
         ax.plot(seconds, np.mean(t["encoder held"], 0), lw=1.0, ls=":", color=line.get_color())

@@ -21,14 +21,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from closing_onset import ONSET_UNITS
+from closing_onset import ONSET_UNITS, onset_step
 from failure_modes import save_figure
 
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.data.windows import ACTION_KEYS, IMAGE_KEY
+from hannes_imitation.device import CONTROL_RATE_HZ
 
 OFFSETS_S = (-0.6, -0.4, -0.2, 0.0, 0.3)
-CONTROL_HZ = 20
 
 
 def onset_frames(stores: list[Path], objects: list[str], scenario: str) -> dict[str, list]:
@@ -41,11 +41,11 @@ def onset_frames(stores: list[Path], objects: list[str], scenario: str) -> dict[
             if name not in objects or name in rows or store.scenarios[episode] != scenario:
                 continue
             data = store.episode(episode, (IMAGE_KEY, ACTION_KEYS[0]))
-            rising = np.flatnonzero(data[ACTION_KEYS[0]][:, 0] > ONSET_UNITS)
-            if not len(rising):
+            onset = onset_step(data[ACTION_KEYS[0]][:, 0])
+            if onset is None:
                 continue
             last = len(data[IMAGE_KEY]) - 1
-            steps = [min(max(rising[0] + round(s * CONTROL_HZ), 0), last) for s in OFFSETS_S]
+            steps = [min(max(onset + round(s * CONTROL_RATE_HZ), 0), last) for s in OFFSETS_S]
             rows[name] = [data[IMAGE_KEY][step] for step in steps]
     return {name: rows[name] for name in objects if name in rows}
 
