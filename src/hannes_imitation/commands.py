@@ -169,6 +169,7 @@ def _cmd_reproduce(args) -> int:
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,
         tall_share=args.tall_share,
+        open_containers=args.open_containers,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
         policy=not args.baselines_only,
@@ -178,8 +179,10 @@ def _cmd_reproduce(args) -> int:
     )
     if min(plan.trials, plan.seen_trials, plan.baseline_trials, plan.demos_per_object) < 1:
         raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
-    if plan.random_shapes < 0 or plan.shape_demos < 1:
-        raise HannesError("--random-shapes must be 0 or more and --shape-demos at least 1")
+    if min(plan.random_shapes, plan.open_containers) < 0 or plan.shape_demos < 1:
+        raise HannesError(
+            "--random-shapes and --open-containers must be 0 or more and --shape-demos at least 1"
+        )
     check_tall_share(plan.tall_share)
     if plan.objects_file:  # a bad file is refused now, not after an hour of collection
         from .sim.objects import load_objects_file
@@ -222,6 +225,13 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
         "--printed-shapes", action="store_true", help="the random shapes wrapped in random prints"
     )
     add_tall_share_arg(reproduce)
+    reproduce.add_argument(
+        "--open-containers",
+        type=int,
+        default=0,
+        metavar="COUNT",
+        help="random open cups of many sizes joined to the random shapes (default 0)",
+    )
     reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
     reproduce.add_argument(
         "--seen-trials", type=int, default=None, help="on the seen objects (default: --trials)"

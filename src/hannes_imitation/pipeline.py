@@ -48,6 +48,7 @@ class Plan:
     shape_demos: int = 1
     printed_shapes: bool = False  # wrapped in random prints, as the YCB objects are
     tall_share: float | None = None  # of the shapes taken from the side (None: their own mix)
+    open_containers: int = 0  # random open cups of many sizes, joined with the shapes
     preset: str = "cpu-small"
     overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
     trials: int = 10  # closed-loop trials per object and scenario for the policies (unseen)
@@ -136,7 +137,8 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             perturb_hand=plan.perturb_hand,
         ),
     )
-    training_store = _with_random_shapes(plan, stages, store) if plan.random_shapes else store
+    shaped = plan.random_shapes or plan.open_containers
+    training_store = _with_random_shapes(plan, stages, store) if shaped else store
     config = preset(plan.preset).with_overrides(list(plan.overrides))
 
     def train_or_resume() -> None:
@@ -210,7 +212,12 @@ def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
 
     def collect_shapes() -> None:
         write_random_objects(
-            plan.random_shapes, plan.seed, shapes_file, plan.printed_shapes, plan.tall_share
+            plan.random_shapes,
+            plan.seed,
+            shapes_file,
+            plan.printed_shapes,
+            plan.tall_share,
+            plan.open_containers,
         )
         collect(
             plan.scenarios,

@@ -336,11 +336,14 @@ def _design(plan: dict) -> str:
         if plan.get(key)
     ]
     recovery = f"; recovery demonstrations: {', '.join(shares)}" if shares else ""
-    if plan.get("random_shapes"):
+    if plan.get("random_shapes") or plan.get("open_containers"):
+        containers = plan.get("open_containers", 0)
         recovery += (
-            f"; joined for training only: {plan['random_shapes']} random "
+            f"; joined for training only: {plan.get('random_shapes', 0)} random "
             f"{'printed ' if plan.get('printed_shapes') else ''}shapes"
-            f"{_tall_share(plan.get('tall_share'))} x "
+            f"{_tall_share(plan.get('tall_share'))}"
+            f"{f' and {containers} open containers of many sizes' if containers else ''}"
+            " x "
             f"{plan.get('shape_demos', 1)} per scenario (`sim/random_objects.py`, seed "
             f"{plan.get('seed', 0)}), so the policy rows are not the paper's design"
         )

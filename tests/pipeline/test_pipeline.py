@@ -81,12 +81,20 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
 
 def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path):
     out = tmp_path / "reproduce"
-    plan = replace(TINY, perturb_hand=0.0, random_shapes=2, printed_shapes=True, tall_share=1.0)
+    plan = replace(
+        TINY,
+        perturb_hand=0.0,
+        random_shapes=2,
+        printed_shapes=True,
+        tall_share=1.0,
+        open_containers=1,
+    )
     run_pipeline(plan, out)
     paper, shapes = DatasetStore(out / "dataset.zarr"), DatasetStore(out / "shapes.zarr")
     training = DatasetStore(out / "training.zarr")
     assert {label["object"] for label in paper.labels} == {"013_apple"}
-    assert {label["object"] for label in shapes.labels} <= {"random_0_000", "random_0_001"}
+    drawn = {"random_0_000", "random_0_001", "container_0_000"}
+    assert {label["object"] for label in shapes.labels} <= drawn
     assert shapes.n_episodes >= 1  # the expert lifts most random shapes
     assert training.n_episodes == paper.n_episodes + shapes.n_episodes
     assert [label["object"] for label in training.labels[: paper.n_episodes]] == ["013_apple"] * 3
@@ -94,6 +102,10 @@ def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path)
     trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
     assert {trial["object_name"] for trial in trials} == {"013_apple"}
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
-    assert "2 random printed shapes (100 % of them taken from the side) x 1 per scenario" in text
-    drawn = json.loads((out / "random_objects.json").read_text())
-    assert all("print" in shape and stands_tall(shape) for shape in drawn)
+    assert (
+        "2 random printed shapes (100 % of them taken from the side) and 1 open containers of "
+        "many sizes x 1 per scenario" in text
+    )
+    *shapes_drawn, container = json.loads((out / "random_objects.json").read_text())
+    assert all("print" in shape and stands_tall(shape) for shape in shapes_drawn)
+    assert container["description"] == "random open container" and not stands_tall(container)

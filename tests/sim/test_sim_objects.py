@@ -422,6 +422,41 @@ def test_random_objects_load_compile_and_stay_in_the_graspable_range(tmp_path):
     assert min(h for o in loaded.values() for h in o.half_extents()) > 0.01
 
 
+def test_random_containers_are_open_stable_low_and_leave_the_shapes_as_they_were(tmp_path):
+    """Open cups of many sizes: a rim round a bottom, resting upright when dropped, taken from
+    the top, and appended without changing the primitives drawn with the same seed."""
+    from hannes_imitation.sim.random_objects import (
+        CONTAINER_HEIGHT,
+        CONTAINER_RADIUS,
+        random_objects,
+        stands_tall,
+        write_random_objects,
+    )
+
+    path = write_random_objects(3, 4, tmp_path / "shapes.json", containers=4)
+    drawn = json.loads(path.read_text())
+    assert drawn[:3] == random_objects(3, 4)
+    containers = list(load_objects_file(path).values())[3:]
+    widths = []
+    for obj, entry in zip(containers, drawn[3:], strict=True):
+        assert not stands_tall(entry)
+        half = np.array(obj.half_extents())
+        widths.append(half[0])
+        assert CONTAINER_HEIGHT[0] <= 2 * half[2] <= CONTAINER_HEIGHT[1] + 0.001
+        assert half[0] >= CONTAINER_RADIUS[0]
+        model, data = world(obj, pos=(0, 0, 0.01), quat=tilted(3))
+        assert model.body_inertia[model.body("obj").id].min() > 5e-6  # as the catalogue
+        assert drop(model, data) < 0.005
+        assert np.linalg.norm(data.qvel) < 0.05 and abs(data.qpos[3]) > np.cos(np.radians(1) / 2)
+        # open: a ray straight down the middle meets the bottom, not a lid
+        geomid = np.zeros(1, np.int32)
+        start = np.array([*data.qpos[:2], 0.5])
+        depth = mujoco.mj_ray(model, data, start, np.array([0, 0, -1.0]), None, 1, -1, geomid)
+        assert model.geom_bodyid[geomid[0]] == model.body("obj").id
+        assert 0.5 - depth < 0.004  # the bottom disc, 3 mm thick
+    assert max(widths) - min(widths) > 0.01  # of many sizes
+
+
 def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path, capsys):
     from hannes_imitation.cli import main
 

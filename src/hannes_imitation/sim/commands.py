@@ -55,12 +55,17 @@ def _cmd_random_objects(args) -> int:
     from .objects import load_objects_file  # mujoco
     from .random_objects import write_random_objects
 
-    if args.count < 1:
-        raise HannesError(f"--count must be >= 1, got {args.count}")
+    if min(args.count, args.containers) < 0 or args.count + args.containers < 1:
+        raise HannesError(
+            f"--count and --containers must be 0 or more and draw at least one object, got "
+            f"{args.count} and {args.containers}"
+        )
     check_tall_share(args.tall_share)
-    out = write_random_objects(args.count, args.seed, args.out, args.printed, args.tall_share)
+    out = write_random_objects(
+        args.count, args.seed, args.out, args.printed, args.tall_share, args.containers
+    )
     names = ",".join(load_objects_file(out))  # checks every object as collect will load it
-    print(f"{args.count} random objects -> {out}")
+    print(f"{args.count + args.containers} random objects -> {out}")
     print(f"collect them: hannes sim collect --objects-file {out} --objects {names} --out STORE")
     return 0
 
@@ -164,4 +169,11 @@ def register(commands: argparse._SubParsersAction) -> None:
         "--printed", action="store_true", help="wrap each shape in a random print (label, text)"
     )
     add_tall_share_arg(shapes)
+    shapes.add_argument(
+        "--containers",
+        type=int,
+        default=0,
+        metavar="COUNT",
+        help="open cups of many sizes added after the shapes (default 0)",
+    )
     shapes.set_defaults(func=_cmd_random_objects)

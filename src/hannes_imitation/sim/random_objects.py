@@ -13,6 +13,11 @@ like on any user object.
 Left to themselves the primitives stand tall (taken from the side, `grasp.TALL_OBJECT`) about a
 third of the time, and the learned policy's wrist then leans to the top grasp on new tall
 objects (docs/ablations.md, finding 25); `tall_share` sets that share instead.
+
+Open containers (`random_containers`: a bottom disc and a ring of thin walls, as the catalogue's
+stacking cups are built) come in many sizes, so that how large a rim round a bottom looks
+through the palm camera stops telling when to close: the policy learned that moment on the two
+cups' fixed sizes and waits over the larger-looking mug (docs/ablations.md, finding 28).
 """
 
 from __future__ import annotations
@@ -42,6 +47,14 @@ DENSITY = (250.0, 700.0)  # kg/m^3
 MASS = (0.05, 0.9)  # kg, within what the hand lifts
 # printed shapes: mostly packaging labels, as most of the YCB objects wear
 PRINT_SHARES = {"label": 0.6, "plastic": 0.25, "fruit": 0.15}
+# open containers, all lower than `grasp.TALL_OBJECT` (taken from the top, as the cups and mug)
+CONTAINER_RADIUS = (0.022, 0.05)  # bottom radius (m)
+CONTAINER_HEIGHT = (0.03, 0.1)
+CONTAINER_FLARE = (0.0, 12.0)  # the walls' lean outwards (degrees)
+CONTAINER_MASS = (0.02, 0.25)  # kg: a plastic cup to a full-walled mug
+CONTAINER_WALLS = 16
+WALL_HALF_THICKNESS = 0.001
+BOTTOM_HALF_THICKNESS = 0.0015
 TITLES = ("FRESH", "CLEAN", "SOUP", "RICE", "TEA", "MILK", "OATS", "SALT", "SOAP", "JAM")
 
 
@@ -79,11 +92,79 @@ def random_object(rng: np.random.Generator, name: str) -> dict:
     }
 
 
+def _quat_multiply(a, b) -> list[float]:
+    (w1, x1, y1, z1), (w2, x2, y2, z2) = a, b
+    return [
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ]
+
+
+def random_container(rng: np.random.Generator, name: str) -> dict:
+    """An open cup: a bottom disc and `CONTAINER_WALLS` thin boxes round it, each turned to
+    face out and leaning out by the flare, overlapping their neighbours so the wall is closed."""
+    radius, height = rng.uniform(*CONTAINER_RADIUS), rng.uniform(*CONTAINER_HEIGHT)
+    flare = math.radians(rng.uniform(*CONTAINER_FLARE))
+    top_radius = radius + WALL_HALF_THICKNESS + height * math.tan(flare)
+    mid_radius = radius + WALL_HALF_THICKNESS + height / 2 * math.tan(flare)
+    wall_half = [
+        WALL_HALF_THICKNESS,
+        round(1.1 * math.pi * top_radius / CONTAINER_WALLS, 6),
+        round(height / 2 / math.cos(flare), 6),
+    ]
+    lean = [math.cos(flare / 2), 0.0, math.sin(flare / 2), 0.0]  # about the wall's tangent
+    bottom = {
+        "type": "cylinder",
+        "size": [round(radius, 4), BOTTOM_HALF_THICKNESS],
+        "pos": [0.0, 0.0, BOTTOM_HALF_THICKNESS],
+    }
+    walls = []
+    for k in range(CONTAINER_WALLS):
+        angle = 2 * math.pi * k / CONTAINER_WALLS
+        turn = [math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)]
+        walls.append(
+            {
+                "type": "box",
+                "size": wall_half,
+                "pos": [
+                    round(mid_radius * math.cos(angle), 6),
+                    round(mid_radius * math.sin(angle), 6),
+                    round(height / 2, 6),
+                ],
+                "quat": [round(q, 9) for q in _quat_multiply(turn, lean)],
+            }
+        )
+    hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
+    return {
+        "name": name,
+        "description": "random open container",
+        "mass": round(float(rng.uniform(*CONTAINER_MASS)), 3),
+        "rgba": [round(c, 3) for c in colorsys.hsv_to_rgb(hue, saturation, value)] + [1.0],
+        "primitives": [bottom, *walls],
+    }
+
+
+def random_containers(count: int, seed: int) -> list[dict]:
+    """`count` open containers, from a stream of their own so that adding them leaves the
+    primitives drawn with the same seed as they were."""
+    rng = np.random.default_rng([seed, 1])
+    return [random_container(rng, f"container_{seed}_{i:03d}") for i in range(count)]
+
+
 def stands_tall(obj: dict) -> bool:
-    """Whether the grasp planner takes this one-primitive object from the side."""
-    p = obj["primitives"][0]
-    quat = tuple(p.get("quat", (1.0, 0.0, 0.0, 0.0)))
-    low, high = Primitive(p["type"], tuple(p["size"]), quat=quat).bounds()
+    """Whether the grasp planner takes this object (in the objects-file format) from the side."""
+    corners = [
+        Primitive(
+            p["type"],
+            tuple(p["size"]),
+            tuple(p.get("pos", (0.0, 0.0, 0.0))),
+            tuple(p.get("quat", (1.0, 0.0, 0.0, 0.0))),
+        ).bounds()
+        for p in obj["primitives"]
+    ]
+    low, high = np.min([c[0] for c in corners], axis=0), np.max([c[1] for c in corners], axis=0)
     return taken_from_side((high - low) / 2)
 
 
@@ -114,9 +195,11 @@ def write_random_objects(
     out: str | Path,
     printed: bool = False,
     tall_share: float | None = None,
+    containers: int = 0,
 ) -> Path:
-    """Write `count` random objects to `out` (atomically) and return its path."""
+    """Write `count` random objects and then `containers` open containers (plain colours, as
+    the catalogue's cups) to `out` (atomically) and return its path."""
     out = Path(out)
-    objects = random_objects(count, seed, printed, tall_share)
+    objects = random_objects(count, seed, printed, tall_share) + random_containers(containers, seed)
     write_text_atomically(out, json.dumps(objects, indent=2) + "\n")
     return out
