@@ -58,15 +58,17 @@ BOTTOM_HALF_THICKNESS = 0.0015
 TITLES = ("FRESH", "CLEAN", "SOUP", "RICE", "TEA", "MILK", "OATS", "SALT", "SOAP", "JAM")
 
 
-def random_print(name: str) -> dict:
+def random_print(name: str, style: str | None = None) -> dict:
     """A print in the style of packaged goods (`objects.PRINT_STYLES`), drawn from its own
-    stream (seeded by the name) so that the shapes stay those of the plain set."""
+    stream (seeded by the name) so that the shapes stay those of the plain set; `style` fixes
+    the style instead of drawing it."""
     rng = np.random.default_rng(zlib.crc32(name.encode()))
     accent = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.3, 1.0), rng.uniform(0.4, 1.0))
     title = str(rng.choice(TITLES)) if rng.random() < 0.7 else ""
     title_rgb = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.0, 1.0), rng.uniform(0.1, 1.0))
+    drawn = str(rng.choice(list(PRINT_SHARES), p=list(PRINT_SHARES.values())))
     return {
-        "style": str(rng.choice(list(PRINT_SHARES), p=list(PRINT_SHARES.values()))),
+        "style": style or drawn,
         "accent": [round(c, 3) for c in accent],
         "title": title,
         "title_rgb": [round(c, 3) for c in title_rgb],
@@ -146,11 +148,15 @@ def random_container(rng: np.random.Generator, name: str) -> dict:
     }
 
 
-def random_containers(count: int, seed: int) -> list[dict]:
+def random_containers(count: int, seed: int, printed: bool = False) -> list[dict]:
     """`count` open containers, from a stream of their own so that adding them leaves the
-    primitives drawn with the same seed as they were."""
+    primitives drawn with the same seed as they were; `printed` gives each the moulded plastic
+    print of the catalogue's cups, bowl and mug."""
     rng = np.random.default_rng([seed, 1])
-    return [random_container(rng, f"container_{seed}_{i:03d}") for i in range(count)]
+    containers = [random_container(rng, f"container_{seed}_{i:03d}") for i in range(count)]
+    for obj in containers if printed else ():
+        obj["print"] = random_print(obj["name"], style="plastic")
+    return containers
 
 
 def stands_tall(obj: dict) -> bool:
@@ -197,9 +203,10 @@ def write_random_objects(
     tall_share: float | None = None,
     containers: int = 0,
 ) -> Path:
-    """Write `count` random objects and then `containers` open containers (plain colours, as
-    the catalogue's cups) to `out` (atomically) and return its path."""
+    """Write `count` random objects and then `containers` open containers to `out`
+    (atomically) and return its path; `printed` wraps both in prints."""
     out = Path(out)
-    objects = random_objects(count, seed, printed, tall_share) + random_containers(containers, seed)
+    objects = random_objects(count, seed, printed, tall_share)
+    objects += random_containers(containers, seed, printed)
     write_text_atomically(out, json.dumps(objects, indent=2) + "\n")
     return out
