@@ -506,6 +506,10 @@ def test_printed_random_objects_keep_the_plain_shapes_and_round_trip(tmp_path):
     assert {o.print_look.style for o in loaded.values()} <= {"label", "plastic", "fruit"}
     save_objects_file(tmp_path / "again.json", loaded.values())
     assert load_objects_file(tmp_path / "again.json") == loaded
+    with_cups = write_random_objects(8, 2, tmp_path / "cups.json", printed=True, containers=3)
+    *shapes, cup_a, cup_b, cup_c = load_objects_file(with_cups).values()
+    assert [o.print_look for o in shapes] == [o.print_look for o in loaded.values()]
+    assert {cup.print_look.style for cup in (cup_a, cup_b, cup_c)} == {"plastic"}  # as the cups
 
 
 def test_a_printed_user_object_renders_its_print_and_collides_as_its_primitives(tmp_path):
