@@ -12,6 +12,7 @@ from hannes_imitation.frames import to_policy_frame
 from hannes_imitation.sim.camera_effects import FOCUS_NEAR_M, CameraEffects, blur_sigma
 from hannes_imitation.sim.env import CONTROL_PERIOD_S, GraspSim
 from hannes_imitation.sim.expert import ScriptedExpert
+from hannes_imitation.sim.object_looks import SCAN_FACES, _scan, decimate
 from hannes_imitation.sim.objects import get_object, load_objects_file
 
 
@@ -119,3 +120,27 @@ def test_a_user_objects_print_shows_near_contact(tmp_path):
     plain = _grey_std(_closing_frame_of_a_user_object(tmp_path, printed=False))
     printed = _grey_std(_closing_frame_of_a_user_object(tmp_path, printed=True))
     assert printed >= 10 and printed > 1.5 * plain  # 18.5 against 10.6 when written
+
+
+def _face_normals(vert, faces):
+    normal = np.cross(vert[faces[:, 1]] - vert[faces[:, 0]], vert[faces[:, 2]] - vert[faces[:, 0]])
+    area = np.linalg.norm(normal, axis=1)
+    return normal / (area[:, None] + 1e-18), area, vert[faces].mean(axis=1)
+
+
+@pytest.mark.parametrize("object_name", ["025_mug", "065-b_cups"])
+def test_decimated_scans_keep_their_surfaces_facing_as_they_did(object_name):
+    """The thin walls and flat bottoms of the cups and the mug: each decimated face faces as
+    the scan's nearest face does (vertex clustering crumpled 11-12 % of their area into the
+    blotches the palm camera saw), and lies within 3 mm of it."""
+    vert, faces = _scan(get_object(object_name).mesh)
+    low_vert, low_faces = decimate(vert, faces)
+    assert len(low_faces) <= SCAN_FACES < len(faces)
+    normal, _, centre = _face_normals(vert, faces)
+    low_normal, low_area, low_centre = _face_normals(low_vert, low_faces)
+    pick = np.random.default_rng(0).choice(len(low_faces), 800, replace=False)
+    distance = ((low_centre[pick, None] - centre[None]) ** 2).sum(-1)
+    nearest = distance.argmin(axis=1)
+    agrees = (low_normal[pick] * normal[nearest]).sum(axis=1) > 0.7
+    assert np.average(agrees, weights=low_area[pick]) > 0.95
+    assert np.sqrt(distance.min(axis=1)).max() < 0.003

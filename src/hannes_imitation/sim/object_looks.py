@@ -15,11 +15,13 @@ from dataclasses import dataclass
 from functools import cache
 
 import cv2
+import fast_simplification
 import mujoco
 import numpy as np
 
 from .appearance import add_material, fbm, noise, shade, to_uint8
 
+SCAN_FACES = 6000  # faces a scan keeps for rendering
 ATLAS = 1024  # texture size (px): about 0.3 mm per texel on a 20 cm label
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 WORDS = [
@@ -327,18 +329,18 @@ def texcoords(mapping: str, corners: np.ndarray, half: np.ndarray) -> np.ndarray
     return np.where(cap[:, None, None], cap_uv, side_uv)
 
 
-def decimate(vert: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex clustering: vertices within one `cell` (m) of a grid merge into their mean, faces
-    that collapse go. A software renderer pays per triangle; 16k-face scans cost milliseconds."""
-    keys = np.floor(vert / cell).astype(np.int64)
-    _, cluster, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    cluster = cluster.ravel()
-    merged = np.zeros((len(counts), 3))
-    np.add.at(merged, cluster, vert)
-    merged /= counts[:, None]
-    f = cluster[faces]
-    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
-    return merged, np.unique(f, axis=0)
+def decimate(vert: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The scan cut to about `SCAN_FACES` faces by quadric edge collapse, which keeps surfaces
+    where they were. A software renderer pays per triangle (16k-face scans cost a quarter more
+    per frame); the vertex clustering this replaces merged the two sides of thin walls and
+    crumpled flat faces, which the palm camera saw as dark blotches inside the cups and the mug
+    (docs/ablations.md, finding 32)."""
+    if len(faces) <= SCAN_FACES:
+        return vert, faces
+    vert, faces = fast_simplification.simplify(
+        np.asarray(vert, np.float64), np.asarray(faces, np.int64), target_count=SCAN_FACES
+    )
+    return vert, faces
 
 
 @cache
@@ -374,7 +376,7 @@ def add_visual_scan(
     mujoco.mju_quat2Mat(rot, np.array(quat, float))
     vert = vert @ rot.reshape(3, 3).T + np.array(pos)
     vert = vert * np.clip(np.array(half) / np.array(mesh_half), 0.7, 1.3)
-    vert, faces = decimate(vert, faces, np.clip(max(half) / 15, 0.002, 0.005))
+    vert, faces = decimate(vert, faces)
     look = look_for(object_name, rgba)
     add_printed_mesh(
         spec,
