@@ -337,10 +337,9 @@ def decimate(vert: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarra
     (docs/ablations.md, finding 32)."""
     if len(faces) <= SCAN_FACES:
         return vert, faces
-    vert, faces = fast_simplification.simplify(
+    return fast_simplification.simplify(
         np.asarray(vert, np.float64), np.asarray(faces, np.int64), target_count=SCAN_FACES
     )
-    return vert, faces
 
 
 @cache
@@ -354,6 +353,19 @@ def _scan(path: str) -> tuple[np.ndarray, np.ndarray]:
     mujoco.mju_quat2Mat(rot, model.mesh_quat[0])
     vert = model.mesh_vert.reshape(-1, 3) @ rot.reshape(3, 3).T + model.mesh_pos[0]
     return vert, model.mesh_face.copy()
+
+
+@cache
+def _placed_scan(path: str, placement: tuple, half: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """The scan in the object frame, scaled to `half` and decimated: made once per object and
+    process, as the scene is built for every trial (the decimation alone costs about 25 ms)."""
+    vert, faces = _scan(path)
+    pos, quat, mesh_half = placement
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, np.array(quat, float))
+    vert = vert @ rot.reshape(3, 3).T + np.array(pos)
+    vert = vert * np.clip(np.array(half) / np.array(mesh_half), 0.7, 1.3)
+    return decimate(vert, faces)
 
 
 def add_visual_scan(
@@ -370,20 +382,14 @@ def add_visual_scan(
 ) -> None:
     """The textured scan as a visual geom of `body`: no contacts, no mass, scaled to `half`
     (the collision model's half extents) from the placement that puts it in the object frame."""
-    vert, faces = _scan(path)
-    pos, quat, mesh_half = placement
-    rot = np.zeros(9)
-    mujoco.mju_quat2Mat(rot, np.array(quat, float))
-    vert = vert @ rot.reshape(3, 3).T + np.array(pos)
-    vert = vert * np.clip(np.array(half) / np.array(mesh_half), 0.7, 1.3)
-    vert, faces = decimate(vert, faces)
+    half = tuple(half)
     look = look_for(object_name, rgba)
     add_printed_mesh(
         spec,
         body,
         name=name,
         object_name=object_name,
-        mesh=(vert, faces),
+        mesh=_placed_scan(path, placement, half),
         look=look,
         half=half,
         group=group,
