@@ -1,10 +1,16 @@
 """Shared fixtures; the store-writing helpers live in helpers.py."""
 
+import os
 from pathlib import Path
 
 import pytest
 
 from helpers import write_authors_store
+
+# The package sets this default when `hannes_imitation.sim` is imported; a test module that
+# imports mujoco itself first would otherwise get MuJoCo's windowed default (GLFW) when it runs
+# alone or first.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 @pytest.fixture

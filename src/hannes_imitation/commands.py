@@ -16,7 +16,7 @@ from .control.commands import add_inference_arg, parse_latency
 from .errors import HannesError
 from .evaluate import DEFAULT_SEED, evaluate
 from .extras import require_extra
-from .pipeline import Plan, machine, run_demo, run_pipeline
+from .pipeline import Plan, check_objects_files, machine, run_demo, run_pipeline
 from .policy.config import PRESETS, PolicyConfig, preset
 from .results_doc import write_results
 from .sim.commands import add_perturb_args, add_tall_share_arg, check_tall_share
@@ -170,6 +170,8 @@ def _cmd_reproduce(args) -> int:
         printed_shapes=args.printed_shapes,
         tall_share=args.tall_share,
         open_containers=args.open_containers,
+        training_objects_file=args.training_objects,
+        training_object_demos=args.training_object_demos,
         workers=args.workers,
         visual_servo=not args.no_visual_servo,
         policy=not args.baselines_only,
@@ -184,10 +186,9 @@ def _cmd_reproduce(args) -> int:
             "--random-shapes and --open-containers must be 0 or more and --shape-demos at least 1"
         )
     check_tall_share(plan.tall_share)
-    if plan.objects_file:  # a bad file is refused now, not after an hour of collection
-        from .sim.objects import load_objects_file
-
-        load_objects_file(plan.objects_file)
+    if plan.training_object_demos < 1:
+        raise HannesError("--training-object-demos must be at least 1")
+    check_objects_files(plan)  # a bad file is refused now, not after an hour of collection
     run_pipeline(plan, args.out)
     print(f"wrote {write_results(args.out, args.docs, machine())}")
     return 0
@@ -231,6 +232,20 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
         default=0,
         metavar="COUNT",
         help="random open cups of many sizes joined to the random shapes (default 0)",
+    )
+    reproduce.add_argument(
+        "--training-objects",
+        default=None,
+        metavar="FILE",
+        help="more objects (the JSON of `hannes sim collect --objects-file`, e.g. "
+        "docs/examples/ycb_extra_objects.json) whose expert demos join the training store; "
+        "none may be one of the paper's 20 or of --objects-file",
+    )
+    reproduce.add_argument(
+        "--training-object-demos",
+        type=int,
+        default=3,
+        help="demos per training object and scenario (default 3)",
     )
     reproduce.add_argument("--trials", type=int, default=10, help="policy trials per cell")
     reproduce.add_argument(

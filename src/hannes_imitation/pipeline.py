@@ -23,6 +23,7 @@ from .control.session import raw_recorder, run_session
 from .data.concat import concat_stores
 from .data.merge import merge
 from .data.store import DatasetStore
+from .errors import HannesError
 from .evaluate import evaluate, format_rate
 from .policy.config import preset
 from .provenance import machine_label
@@ -49,6 +50,11 @@ class Plan:
     printed_shapes: bool = False  # wrapped in random prints, as the YCB objects are
     tall_share: float | None = None  # of the shapes taken from the side (None: their own mix)
     open_containers: int = 0  # random open cups of many sizes, joined with the shapes
+    # more objects (an objects file: e.g. docs/examples/ycb_extra_objects.json, further YCB
+    # scans) whose expert demos join the training store, `training_object_demos` per object and
+    # scenario; none of the paper's 20 or of `objects_file`
+    training_objects_file: str | None = None
+    training_object_demos: int = 3
     preset: str = "cpu-small"
     overrides: tuple[str, ...] = ()  # `--set` assignments for the training config
     trials: int = 10  # closed-loop trials per object and scenario for the policies (unseen)
@@ -137,8 +143,7 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             perturb_hand=plan.perturb_hand,
         ),
     )
-    shaped = plan.random_shapes or plan.open_containers
-    training_store = _with_random_shapes(plan, stages, store) if shaped else store
+    training_store = _training_store(plan, stages, store)
     config = preset(plan.preset).with_overrides(list(plan.overrides))
 
     def train_or_resume() -> None:
@@ -197,43 +202,100 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
     return {"out": out, "timings": stages.timings}
 
 
-def _with_random_shapes(plan: Plan, stages: Stages, store: Path) -> Path:
-    """Collect the plan's random shapes (same scenarios and recovery shares as the paper's
-    objects) and join them after the paper's demos; returns the training store, whose held-out
-    episodes the offline validation reads. The closed-loop evaluations stay on the paper's
-    objects."""
-    from .sim.collect import collect
+def check_objects_files(plan: Plan) -> None:
+    """Refuse bad objects files before any collection, and training objects that an evaluation
+    scores: one of the paper's 20 or of the user objects would no longer be new to the policy."""
     from .sim.objects import load_objects_file
+
+    user = set(load_objects_file(plan.objects_file)) if plan.objects_file else set()
+    if not plan.training_objects_file:
+        return
+    training = set(load_objects_file(plan.training_objects_file))
+    evaluated = set(plan.objects) | set(plan.unseen) | user
+    if clash := sorted(training & evaluated):
+        raise HannesError(
+            f"training objects {', '.join(clash)} share names with evaluated objects: rename "
+            "them or leave them out"
+        )
+
+
+def _training_store(plan: Plan, stages: Stages, store: Path) -> Path:
+    """The store training reads: the paper's demos, then those of the plan's random shapes and
+    of its training objects (same scenarios and recovery shares as the paper's objects), joined;
+    `store` itself when the plan has neither. The offline validation reads its held-out
+    episodes; the closed-loop evaluations stay on the paper's objects."""
     from .sim.random_objects import write_random_objects
 
     out = stages.out
-    shapes_file, shapes = out / "random_objects.json", out / "shapes.zarr"
-    training = out / "training.zarr"
-
-    def collect_shapes() -> None:
-        write_random_objects(
-            plan.random_shapes,
-            plan.seed,
-            shapes_file,
-            plan.printed_shapes,
-            plan.tall_share,
-            plan.open_containers,
+    parts = [store]
+    if plan.random_shapes or plan.open_containers:
+        shapes_file = out / "random_objects.json"
+        parts.append(
+            _collect_objects_file(
+                plan,
+                stages,
+                "collect shapes",
+                shapes_file,
+                plan.shape_demos,
+                out / "shapes.zarr",
+                lambda: write_random_objects(
+                    plan.random_shapes,
+                    plan.seed,
+                    shapes_file,
+                    plan.printed_shapes,
+                    plan.tall_share,
+                    plan.open_containers,
+                ),
+            )
         )
+    if plan.training_objects_file:
+        parts.append(
+            _collect_objects_file(
+                plan,
+                stages,
+                "collect training objects",
+                Path(plan.training_objects_file),
+                plan.training_object_demos,
+                out / "training_objects.zarr",
+            )
+        )
+    if len(parts) == 1:
+        return store
+    training = out / "training.zarr"
+    stages.run("join", training, lambda: concat_stores(parts, training))
+    return training
+
+
+def _collect_objects_file(
+    plan: Plan,
+    stages: Stages,
+    name: str,
+    objects_file: Path,
+    demos: int,
+    store: Path,
+    write_file: Callable[[], object] = lambda: None,
+) -> Path:
+    """Expert demos of every object of `objects_file` (written first by `write_file`), `demos`
+    per object and scenario, into `store`: the stage `name`."""
+    from .sim.collect import collect
+    from .sim.objects import load_objects_file
+
+    def work() -> None:
+        write_file()
         collect(
             plan.scenarios,
-            list(load_objects_file(shapes_file)),
-            plan.shape_demos,
-            shapes,
+            list(load_objects_file(objects_file)),
+            demos,
+            store,
             workers=plan.workers,
             seed=plan.seed,
-            objects_file=shapes_file,
+            objects_file=objects_file,
             perturb_wrist=plan.perturb_wrist,
             perturb_hand=plan.perturb_hand,
         )
 
-    stages.run("collect shapes", shapes, collect_shapes)
-    stages.run("join shapes", training, lambda: concat_stores([store, shapes], training))
-    return training
+    stages.run(name, store, work)
+    return store
 
 
 def _mark(work: Callable[[], object], run: Path) -> None:

@@ -80,6 +80,28 @@ LOOKS = {
     "017_orange": Look("sphere", (1.0, 0.55, 0.05), (0.85, 0.4, 0.0), style="fruit"),
     "056_tennis_ball": Look("sphere", (0.8, 0.95, 0.2), (1.0, 1.0, 1.0), style="ball"),
     "055_baseball": Look("sphere", (0.95, 0.93, 0.88), (0.8, 0.1, 0.1), style="ball"),
+    # more YCB scans, for training only (docs/examples/ycb_extra_objects.json)
+    "002_master_chef_can": Look(
+        "zcyl", (0.12, 0.3, 0.65), (0.95, 0.8, 0.3), "MASTER CHEF", (1.0, 1.0, 1.0)
+    ),
+    "003_cracker_box": Look("box", (0.85, 0.15, 0.1), (0.98, 0.85, 0.1), "Cheez-It", (1, 0.9, 0.2)),
+    "005_tomato_soup_can": Look(
+        "zcyl", (0.85, 0.1, 0.1), (0.95, 0.95, 0.9), "Campbell's", (1.0, 1.0, 1.0)
+    ),
+    "007_tuna_fish_can": Look("zcyl", (0.72, 0.72, 0.74), (0.1, 0.3, 0.7), "StarKist", (0, 0, 0.4)),
+    "012_strawberry": Look("sphere", (0.85, 0.1, 0.15), (0.3, 0.6, 0.2), style="fruit"),
+    "014_lemon": Look("sphere", (0.98, 0.9, 0.25), (0.8, 0.75, 0.1), style="fruit"),
+    "015_peach": Look("sphere", (0.98, 0.6, 0.35), (0.85, 0.3, 0.2), style="fruit"),
+    "018_plum": Look("sphere", (0.45, 0.1, 0.3), (0.3, 0.05, 0.2), style="fruit"),
+    "026_sponge": Look("box", (0.95, 0.85, 0.25), style="foam"),
+    "054_softball": Look("sphere", (0.95, 0.9, 0.35), (0.8, 0.1, 0.1), style="ball"),
+    "057_racquetball": Look("sphere", (0.15, 0.3, 0.85), (0.1, 0.2, 0.6), style="ball"),
+    "065-a_cups": Look("zcyl", (0.98, 0.85, 0.2), title="55", style="plastic"),
+    "065-c_cups": Look("zcyl", (0.35, 0.75, 0.35), title="65", style="plastic"),
+    "065-d_cups": Look("zcyl", (0.85, 0.2, 0.2), title="70", style="plastic"),
+    "065-e_cups": Look("zcyl", (0.6, 0.35, 0.8), title="75", style="plastic"),
+    "065-f_cups": Look("zcyl", (0.2, 0.45, 0.85), title="80", style="plastic"),
+    "065-h_cups": Look("zcyl", (0.95, 0.55, 0.7), title="90", style="plastic"),
 }
 
 

@@ -22,7 +22,7 @@ from ..tasks import SCENARIOS
 from . import appearance
 from .appearance import add_material
 from .hand import prosthesis_xml
-from .objects import ObjectSpec, add_object
+from .objects import ObjectSpec, add_object, mesh_vertices
 
 OBJECT_BODY = "object"
 PARTNER_HAND = "partner_hand"
@@ -279,21 +279,38 @@ def footprint(obj: ObjectSpec) -> tuple[np.ndarray, float, float]:
     angle of its long axis and how round it is (minor / major spread, 1 = round).
 
     From a volume-weighted grid of points in each primitive's bounds, so an L-shaped drill is
-    long along its body, not square like its bounding box."""
-    points, weights = [], []
-    for prim in obj.primitives:
-        lo, hi = prim.bounds()
-        grid = np.stack(
-            np.meshgrid(*(np.linspace(a, b, 4) for a, b in zip(lo[:2], hi[:2], strict=True))), -1
-        )
-        points.append(grid.reshape(-1, 2))
-        weights.append(np.full(16, prim.volume() / 16))
-    points, weights = np.concatenate(points), np.concatenate(weights)
+    long along its body, not square like its bounding box; for an object that is a mesh alone,
+    from a grid inside the outline of its top view."""
+    if obj.primitives:
+        points, weights = [], []
+        for prim in obj.primitives:
+            lo, hi = prim.bounds()
+            axes = (np.linspace(a, b, 4) for a, b in zip(lo[:2], hi[:2], strict=True))
+            points.append(np.stack(np.meshgrid(*axes), -1).reshape(-1, 2))
+            weights.append(np.full(16, prim.volume() / 16))
+        points, weights = np.concatenate(points), np.concatenate(weights)
+    else:
+        points = _top_view_points(obj)
+        weights = np.ones(len(points))
     centroid = weights @ points / weights.sum()
     spread = (points - centroid).T @ ((points - centroid) * weights[:, None]) / weights.sum()
     values, vectors = np.linalg.eigh(spread)
     major = vectors[:, 1]
     return centroid, float(np.arctan2(major[1], major[0])), float(np.sqrt(values[0] / values[1]))
+
+
+def _top_view_points(obj: ObjectSpec, cells: int = 32) -> np.ndarray:
+    """Points (object frame, xy) of a grid over a mesh's bounds that fall inside the convex
+    outline of its top view: the mesh collides as its convex hull."""
+    import cv2
+
+    xy = mesh_vertices(obj)[:, :2]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    pixels = np.round((xy - lo) / (hi - lo) * (cells - 1)).astype(np.int32)
+    inside = np.zeros((cells, cells), np.uint8)
+    cv2.fillConvexPoly(inside, cv2.convexHull(pixels), 1)
+    rows, cols = np.nonzero(inside)
+    return lo + np.stack([cols, rows], axis=-1) / (cells - 1) * (hi - lo)
 
 
 def handle_bar(obj: ObjectSpec) -> np.ndarray | None:
