@@ -336,16 +336,27 @@ def _design(plan: dict) -> str:
         if plan.get(key)
     ]
     recovery = f"; recovery demonstrations: {', '.join(shares)}" if shares else ""
+    joined = []
     if plan.get("random_shapes") or plan.get("open_containers"):
         containers = plan.get("open_containers", 0)
-        recovery += (
-            f"; joined for training only: {plan.get('random_shapes', 0)} random "
+        joined.append(
+            f"{plan.get('random_shapes', 0)} random "
             f"{'printed ' if plan.get('printed_shapes') else ''}shapes"
             f"{_tall_share(plan.get('tall_share'))}"
             f"{f' and {containers} open containers of many sizes' if containers else ''}"
             " x "
             f"{plan.get('shape_demos', 1)} per scenario (`sim/random_objects.py`, seed "
-            f"{plan.get('seed', 0)}), so the policy rows are not the paper's design"
+            f"{plan.get('seed', 0)})"
+        )
+    if plan.get("training_objects_file"):
+        joined.append(
+            f"the objects of `{Path(plan['training_objects_file']).name}` x "
+            f"{plan.get('training_object_demos', 3)} per scenario"
+        )
+    if joined:
+        recovery += (
+            f"; joined for training only: {' and '.join(joined)}, so the policy rows are not "
+            "the paper's design"
         )
     return (
         f"Dataset: simulated expert demonstrations, {len(plan['scenarios'])} scenarios x "

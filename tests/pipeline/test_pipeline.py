@@ -7,8 +7,11 @@ import json
 import re
 from dataclasses import replace
 
+import pytest
+
 from hannes_imitation.data.store import DatasetStore
-from hannes_imitation.pipeline import Plan, run_pipeline, summary_table
+from hannes_imitation.errors import HannesError
+from hannes_imitation.pipeline import Plan, check_objects_files, run_pipeline, summary_table
 from hannes_imitation.results_doc import write_results
 from hannes_imitation.sim.random_objects import stands_tall
 
@@ -26,6 +29,13 @@ TINY = Plan(
     visual_servo=False,
     workers=1,
 )
+
+SOAP = {
+    "name": "soap_bar",
+    "mass": 0.1,
+    "rgba": [0.9, 0.9, 0.8, 1.0],
+    "primitives": [{"type": "box", "size": [0.045, 0.03, 0.015]}],
+}
 
 
 def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path, capsys):
@@ -68,9 +78,7 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
     assert (tmp_path / "docs" / "images" / "results_offline_validation.png").exists()
     # user objects nobody trained on: the policy, the expert and naive are scored on them too
     user = tmp_path / "objects.json"
-    soap = {"name": "soap_bar", "mass": 0.1, "rgba": [0.9, 0.9, 0.8, 1.0]}
-    soap["primitives"] = [{"type": "box", "size": [0.045, 0.03, 0.015]}]
-    user.write_text(json.dumps([soap]))
+    user.write_text(json.dumps([SOAP]))
     run_pipeline(replace(TINY, objects_file=str(user)), out)
     timings = json.loads((out / "timings.json").read_text())
     assert {"eval policy_user", "eval expert_user", "eval naive_user"} <= set(timings)
@@ -79,8 +87,12 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
     assert re.search(r"\| soap_bar \| [01]/1 \|", text)  # one trial, no paper column
 
 
-def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path):
+def test_random_shapes_and_training_objects_join_the_training_store_not_the_evaluations(
+    tmp_path,
+):
     out = tmp_path / "reproduce"
+    extra = tmp_path / "extra.json"
+    extra.write_text(json.dumps([{**SOAP, "name": "extra_soap"}]))
     plan = replace(
         TINY,
         perturb_hand=0.0,
@@ -88,15 +100,20 @@ def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path)
         printed_shapes=True,
         tall_share=1.0,
         open_containers=1,
+        training_objects_file=str(extra),
+        training_object_demos=2,
     )
     run_pipeline(plan, out)
     paper, shapes = DatasetStore(out / "dataset.zarr"), DatasetStore(out / "shapes.zarr")
+    objects = DatasetStore(out / "training_objects.zarr")
     training = DatasetStore(out / "training.zarr")
     assert {label["object"] for label in paper.labels} == {"013_apple"}
     drawn = {"random_0_000", "random_0_001", "container_0_000"}
     assert {label["object"] for label in shapes.labels} <= drawn
     assert shapes.n_episodes >= 1  # the expert lifts most random shapes
-    assert training.n_episodes == paper.n_episodes + shapes.n_episodes
+    assert [label["object"] for label in objects.labels] == ["extra_soap"] * objects.n_episodes
+    assert objects.n_episodes >= 1
+    assert training.n_episodes == paper.n_episodes + shapes.n_episodes + objects.n_episodes
     assert [label["object"] for label in training.labels[: paper.n_episodes]] == ["013_apple"] * 3
     assert json.loads((out / "run" / "run.json").read_text())["dataset"].endswith("training.zarr")
     trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
@@ -104,8 +121,22 @@ def test_random_shapes_join_the_training_store_and_not_the_evaluations(tmp_path)
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
     assert (
         "2 random printed shapes (100 % of them taken from the side) and 1 open containers of "
-        "many sizes x 1 per scenario" in text
+        "many sizes x 1 per scenario (`sim/random_objects.py`, seed 0) and the objects of "
+        "`extra.json` x 2 per scenario, so the policy rows are not the paper's design" in text
     )
     *shapes_drawn, container = json.loads((out / "random_objects.json").read_text())
     assert all("print" in shape and stands_tall(shape) for shape in shapes_drawn)
     assert container["description"] == "random open container" and not stands_tall(container)
+
+
+def test_training_objects_that_an_evaluation_scores_are_refused_before_any_work(tmp_path):
+    extra, user = tmp_path / "extra.json", tmp_path / "user.json"
+    user.write_text(json.dumps([SOAP]))
+    mug = {**SOAP, "name": "025_mug"}
+    for clash, named in (([mug], "025_mug"), ([SOAP], "soap_bar")):
+        extra.write_text(json.dumps(clash))
+        plan = replace(TINY, unseen=("025_mug",), training_objects_file=str(extra))
+        with pytest.raises(HannesError, match=f"training objects {named} share names"):
+            check_objects_files(replace(plan, objects_file=str(user)))
+    extra.write_text(json.dumps([{**SOAP, "name": "new_soap"}]))
+    check_objects_files(replace(TINY, training_objects_file=str(extra), objects_file=str(user)))

@@ -16,6 +16,7 @@ import pytest
 
 from hannes_imitation.errors import HannesError
 from hannes_imitation.sim import objects
+from hannes_imitation.sim.env import GraspSim
 from hannes_imitation.sim.objects import (
     CATALOGUE,
     CATALOGUE_FILE,
@@ -26,6 +27,7 @@ from hannes_imitation.sim.objects import (
     load_objects_file,
     save_objects_file,
 )
+from hannes_imitation.sim.scene import footprint
 from hannes_imitation.tasks import SEEN_OBJECTS, UNSEEN_OBJECTS
 
 # Published YCB masses in grams (Calli et al. 2015, Table 1), kept apart from the module on purpose.
@@ -346,6 +348,39 @@ def test_objects_file_with_a_mesh_only_object(tmp_path):
     model, data = world(obj, pos=(0, 0, 0.01))  # no primitives: the mesh is the model
     assert model.geom_type[1] == mujoco.mjtGeom.mjGEOM_MESH
     assert drop(model, data) < 0.005
+
+
+def test_a_ycb_mesh_reference_names_the_shipped_scan(tmp_path):
+    path = tmp_path / "objects.json"
+    entry = {"name": "box", "mass": 0.41, "rgba": [0.8, 0.1, 0.1, 1], "mesh": "ycb:003_cracker_box"}
+    path.write_text(json.dumps([entry]))
+    obj = load_objects_file(path)["box"]
+    assert Path(obj.mesh).name == "003_cracker_box.stl" and Path(obj.mesh).is_file()
+    assert 2 * obj.half_extents()[2] == pytest.approx(0.213, abs=0.005)  # stands 21 cm tall
+    path.write_text(json.dumps([{**entry, "mesh": "ycb:999_nothing"}]))
+    with pytest.raises(HannesError, match=r"999_nothing\.stl is missing"):
+        load_objects_file(path)
+
+
+def test_the_shipped_extra_ycb_objects_are_new_scans_that_build_and_rest():
+    extras = load_objects_file(Path(__file__).parents[2] / "docs/examples/ycb_extra_objects.json")
+    assert len(extras) == 17 and not set(extras) & set(CATALOGUE)
+    assert all(Path(obj.mesh).is_file() and not obj.primitives for obj in extras.values())
+    for name in ("002_master_chef_can", "054_softball", "065-h_cups"):
+        model, data = world(extras[name], pos=(0, 0, 0.01))
+        assert drop(model, data) < 0.005, name
+
+
+def test_a_mesh_only_footprint_comes_from_its_top_view():
+    extras = load_objects_file(Path(__file__).parents[2] / "docs/examples/ycb_extra_objects.json")
+    centroid, _, roundness = footprint(extras["054_softball"])
+    assert np.abs(centroid).max() < 0.003 and roundness > 0.95  # a ball is round from above
+    centroid, long_axis, roundness = footprint(extras["003_cracker_box"])
+    assert roundness < 0.6  # 16 x 7 cm from above
+    assert abs(np.cos(long_axis)) < 0.2  # the scan's long side lies along y
+    sim = GraspSim("table", "003_cracker_box", 0, objects=extras, camera=False)
+    assert sim.plan.kind == "side"  # 21 cm tall: taken from the side
+    sim.close()
 
 
 GOOD = {"name": "cube", "mass": 0.05, "rgba": [1, 0, 0, 1]}
