@@ -14,6 +14,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from failure_modes import save_figure
 
 from hannes_imitation.sim.collect import episode_seed
 from hannes_imitation.sim.env import GraspSim
@@ -39,9 +40,7 @@ def main() -> None:
     for ax in axes.flat:
         ax.axis("off")
     fig.suptitle(f"The objects of {args.objects_file} in the simulation", fontsize=10)
-    fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=80)
+    save_figure(fig, args.out)
     print(f"wrote {args.out}")
 
 
