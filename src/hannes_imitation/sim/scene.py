@@ -305,12 +305,13 @@ def _top_view_points(obj: ObjectSpec, cells: int = 32) -> np.ndarray:
     import cv2
 
     xy = mesh_vertices(obj)[:, :2]
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
-    pixels = np.round((xy - lo) / (hi - lo) * (cells - 1)).astype(np.int32)
+    lo = xy.min(axis=0)
+    span = np.maximum(xy.max(axis=0) - lo, 1e-6)  # a mesh flat in x or y has a line for outline
+    pixels = np.round((xy - lo) / span * (cells - 1)).astype(np.int32)
     inside = np.zeros((cells, cells), np.uint8)
     cv2.fillConvexPoly(inside, cv2.convexHull(pixels), 1)
     rows, cols = np.nonzero(inside)
-    return lo + np.stack([cols, rows], axis=-1) / (cells - 1) * (hi - lo)
+    return lo + np.stack([cols, rows], axis=-1) / (cells - 1) * span
 
 
 def handle_bar(obj: ObjectSpec) -> np.ndarray | None:
