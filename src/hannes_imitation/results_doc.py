@@ -351,7 +351,7 @@ def _design(plan: dict) -> str:
     if plan.get("training_objects_file"):
         joined.append(
             f"the objects of `{Path(plan['training_objects_file']).name}` x "
-            f"{plan.get('training_object_demos', 3)} per scenario"
+            f"{plan['training_object_demos']} per scenario"
         )
     if joined:
         recovery += (
