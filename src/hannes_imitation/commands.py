@@ -170,6 +170,7 @@ def _cmd_reproduce(args) -> int:
         printed_shapes=args.printed_shapes,
         tall_share=args.tall_share,
         open_containers=args.open_containers,
+        random_bottles=args.random_bottles,
         training_objects_file=args.training_objects,
         training_object_demos=args.training_object_demos,
         workers=args.workers,
@@ -181,10 +182,12 @@ def _cmd_reproduce(args) -> int:
     )
     if min(plan.trials, plan.seen_trials, plan.baseline_trials, plan.demos_per_object) < 1:
         raise HannesError("--trials, --baseline-trials and --demos-per-object must be at least 1")
-    if min(plan.random_shapes, plan.open_containers) < 0 or plan.shape_demos < 1:
+    if min(plan.random_shapes, plan.open_containers, plan.random_bottles) < 0:
         raise HannesError(
-            "--random-shapes and --open-containers must be 0 or more and --shape-demos at least 1"
+            "--random-shapes, --open-containers and --random-bottles must be 0 or more"
         )
+    if plan.shape_demos < 1:
+        raise HannesError("--shape-demos must be at least 1")
     check_tall_share(plan.tall_share)
     if plan.training_object_demos < 1:
         raise HannesError("--training-object-demos must be at least 1")
@@ -232,6 +235,14 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
         default=0,
         metavar="COUNT",
         help="random open cups of many sizes joined to the random shapes (default 0)",
+    )
+    reproduce.add_argument(
+        "--random-bottles",
+        type=int,
+        default=0,
+        metavar="COUNT",
+        help="random bottles (body, shoulder, neck and cap; most stand tall) joined to the "
+        "random shapes (default 0)",
     )
     reproduce.add_argument(
         "--training-objects",

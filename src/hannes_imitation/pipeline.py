@@ -50,6 +50,7 @@ class Plan:
     printed_shapes: bool = False  # wrapped in random prints, as the YCB objects are
     tall_share: float | None = None  # of the shapes taken from the side (None: their own mix)
     open_containers: int = 0  # random open cups of many sizes, joined with the shapes
+    random_bottles: int = 0  # random bottles (neck and cap; most stand tall), with the shapes
     # more objects (an objects file: e.g. docs/examples/ycb_extra_objects.json, further YCB
     # scans) whose expert demos join the training store, `training_object_demos` per object and
     # scenario; none of the paper's 20 or of `objects_file`
@@ -228,7 +229,7 @@ def _training_store(plan: Plan, stages: Stages, store: Path) -> Path:
 
     out = stages.out
     parts = [store]
-    if plan.random_shapes or plan.open_containers:
+    if plan.random_shapes or plan.open_containers or plan.random_bottles:
         shapes_file = out / "random_objects.json"
         parts.append(
             _collect_objects_file(
@@ -245,6 +246,7 @@ def _training_store(plan: Plan, stages: Stages, store: Path) -> Path:
                     plan.printed_shapes,
                     plan.tall_share,
                     plan.open_containers,
+                    plan.random_bottles,
                 ),
             )
         )

@@ -314,6 +314,11 @@ def _policy_paragraph(out: Path, plan: dict) -> list[str]:
     ]
 
 
+def _listed(items: list[str]) -> str:
+    """'a', 'a and b', 'a, b and c'."""
+    return " and ".join(filter(None, [", ".join(items[:-1]), items[-1]]))
+
+
 def _tall_share(share: float | None) -> str:
     return "" if share is None else f" ({round(100 * share)} % of them taken from the side)"
 
@@ -337,16 +342,20 @@ def _design(plan: dict) -> str:
     ]
     recovery = f"; recovery demonstrations: {', '.join(shares)}" if shares else ""
     joined = []
-    if plan.get("random_shapes") or plan.get("open_containers"):
-        containers = plan.get("open_containers", 0)
+    drawn = []
+    if plan.get("random_shapes"):
+        drawn.append(
+            f"{plan['random_shapes']} random {'printed ' if plan.get('printed_shapes') else ''}"
+            f"shapes{_tall_share(plan.get('tall_share'))}"
+        )
+    if plan.get("open_containers"):
+        drawn.append(f"{plan['open_containers']} open containers of many sizes")
+    if plan.get("random_bottles"):
+        drawn.append(f"{plan['random_bottles']} bottles")
+    if drawn:
         joined.append(
-            f"{plan.get('random_shapes', 0)} random "
-            f"{'printed ' if plan.get('printed_shapes') else ''}shapes"
-            f"{_tall_share(plan.get('tall_share'))}"
-            f"{f' and {containers} open containers of many sizes' if containers else ''}"
-            " x "
-            f"{plan.get('shape_demos', 1)} per scenario (`sim/random_objects.py`, seed "
-            f"{plan.get('seed', 0)})"
+            f"{_listed(drawn)} x {plan.get('shape_demos', 1)} per scenario "
+            f"(`sim/random_objects.py`, seed {plan.get('seed', 0)})"
         )
     if plan.get("training_objects_file"):
         joined.append(

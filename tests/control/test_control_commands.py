@@ -181,6 +181,7 @@ def test_eval_and_deploy_run_a_checkpoint_end_to_end(checkpoint, tmp_path):
         (["reproduce", "--objects-file", "missing.json"], "cannot read objects file"),
         (["reproduce", "--training-objects", "missing.json"], "cannot read objects file"),
         (["reproduce", "--training-object-demos", "0"], "--training-object-demos"),
+        (["reproduce", "--random-bottles", "-1"], "--random-bottles"),
     ],
 )
 def test_bad_input_is_exit_2_with_a_message(argv, message, tmp_path, capsys):

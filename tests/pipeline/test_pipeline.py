@@ -100,6 +100,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         printed_shapes=True,
         tall_share=1.0,
         open_containers=1,
+        random_bottles=1,
         training_objects_file=str(extra),
         training_object_demos=2,
     )
@@ -108,7 +109,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
     objects = DatasetStore(out / "training_objects.zarr")
     training = DatasetStore(out / "training.zarr")
     assert {label["object"] for label in paper.labels} == {"013_apple"}
-    drawn = {"random_0_000", "random_0_001", "container_0_000"}
+    drawn = {"random_0_000", "random_0_001", "container_0_000", "bottle_0_000"}
     assert {label["object"] for label in shapes.labels} <= drawn
     assert shapes.n_episodes >= 1  # the expert lifts most random shapes
     assert [label["object"] for label in objects.labels] == ["extra_soap"] * objects.n_episodes
@@ -120,13 +121,15 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
     assert {trial["object_name"] for trial in trials} == {"013_apple"}
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
     assert (
-        "2 random printed shapes (100 % of them taken from the side) and 1 open containers of "
-        "many sizes x 1 per scenario (`sim/random_objects.py`, seed 0) and the objects of "
-        "`extra.json` x 2 per scenario, so the policy rows are not the paper's design" in text
+        "2 random printed shapes (100 % of them taken from the side), 1 open containers of "
+        "many sizes and 1 bottles x 1 per scenario (`sim/random_objects.py`, seed 0) and the "
+        "objects of `extra.json` x 2 per scenario, so the policy rows are not the paper's design"
+        in text
     )
-    *shapes_drawn, container = json.loads((out / "random_objects.json").read_text())
+    *shapes_drawn, container, bottle = json.loads((out / "random_objects.json").read_text())
     assert all("print" in shape and stands_tall(shape) for shape in shapes_drawn)
     assert container["description"] == "random open container" and not stands_tall(container)
+    assert bottle["description"] == "random bottle" and "print" in bottle
 
 
 def test_training_objects_that_an_evaluation_scores_are_refused_before_any_work(tmp_path):

@@ -492,6 +492,38 @@ def test_random_containers_are_open_stable_low_and_leave_the_shapes_as_they_were
     assert max(widths) - min(widths) > 0.01  # of many sizes
 
 
+def test_random_bottles_stand_tall_unless_lying_rest_upright_and_leave_the_rest_as_it_was(
+    tmp_path,
+):
+    """Bottles: a body, a shoulder, a neck and a cap of its own colour; standing ones taken from
+    the side and resting upright when dropped, lying ones from the top; appended after the
+    shapes and cups without changing them."""
+    from hannes_imitation.sim.grasp import TALL_OBJECT
+    from hannes_imitation.sim.random_objects import MASS, stands_tall, write_random_objects
+
+    without = json.loads(write_random_objects(3, 4, tmp_path / "a.json", containers=2).read_text())
+    path = write_random_objects(3, 4, tmp_path / "b.json", containers=2, bottles=12)
+    drawn = json.loads(path.read_text())
+    assert drawn[:5] == without
+    bottles = list(load_objects_file(path).values())[5:]
+    standing = [(o, e) for o, e in zip(bottles, drawn[5:], strict=True) if stands_tall(e)]
+    assert 0 < len(standing) < len(bottles)  # some lie (a third, drawn)
+    for obj in bottles:
+        types = [p.type for p in obj.primitives]
+        assert types[1:] == ["ellipsoid", "cylinder", "cylinder"] and types[0] in (
+            "box",
+            "cylinder",
+        )
+        assert obj.primitives[-1].rgba is not None  # the cap
+        assert MASS[0] <= obj.mass <= MASS[1]
+        assert max(obj.half_extents()) * 2 >= TALL_OBJECT  # long, standing or lying
+    for obj, _ in standing:
+        model, data = world(obj, pos=(0, 0, 0.005), quat=tilted(3))
+        assert model.body_inertia[model.body("obj").id].min() > 5e-6  # as the catalogue
+        assert drop(model, data) < 0.005
+        assert np.linalg.norm(data.qvel) < 0.05 and abs(data.qpos[3]) > np.cos(np.radians(2) / 2)
+
+
 def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path, capsys):
     from hannes_imitation.cli import main
 
@@ -501,7 +533,17 @@ def test_random_objects_command_writes_the_file_and_refuses_a_bad_count(tmp_path
     assert "hannes sim collect --objects-file" in capsys.readouterr().out
     assert main(["sim", "random-objects", "--count", "0", "--out", str(out)]) == 2
     assert capsys.readouterr().err.strip().count("\n") == 0
+    assert (
+        main(["sim", "random-objects", "--count", "0", "--bottles", "-1", "--out", str(out)]) == 2
+    )
+    assert "--bottles" in capsys.readouterr().err
     assert len(load_objects_file(out)) == 3  # the earlier file is kept
+    bottles = tmp_path / "bottles.json"
+    assert (
+        main(["sim", "random-objects", "--count", "0", "--bottles", "2", "--out", str(bottles)])
+        == 0
+    )
+    assert [o.description for o in load_objects_file(bottles).values()] == ["random bottle"] * 2
     printed = tmp_path / "printed.json"
     assert main(["sim", "random-objects", "--count", "2", "--printed", "--out", str(printed)]) == 0
     assert all(o.print_look is not None for o in load_objects_file(printed).values())

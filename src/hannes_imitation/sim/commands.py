@@ -55,17 +55,24 @@ def _cmd_random_objects(args) -> int:
     from .objects import load_objects_file  # mujoco
     from .random_objects import write_random_objects
 
-    if min(args.count, args.containers) < 0 or args.count + args.containers < 1:
+    counts = (args.count, args.containers, args.bottles)
+    if min(counts) < 0 or sum(counts) < 1:
         raise HannesError(
-            f"--count and --containers must be 0 or more and draw at least one object, got "
-            f"{args.count} and {args.containers}"
+            "--count, --containers and --bottles must be 0 or more and draw at least one "
+            f"object, got {', '.join(map(str, counts))}"
         )
     check_tall_share(args.tall_share)
     out = write_random_objects(
-        args.count, args.seed, args.out, args.printed, args.tall_share, args.containers
+        args.count,
+        args.seed,
+        args.out,
+        args.printed,
+        args.tall_share,
+        args.containers,
+        args.bottles,
     )
     names = ",".join(load_objects_file(out))  # checks every object as collect will load it
-    print(f"{args.count + args.containers} random objects -> {out}")
+    print(f"{sum(counts)} random objects -> {out}")
     print(f"collect them: hannes sim collect --objects-file {out} --objects {names} --out STORE")
     return 0
 
@@ -175,5 +182,12 @@ def register(commands: argparse._SubParsersAction) -> None:
         default=0,
         metavar="COUNT",
         help="open cups of many sizes added after the shapes (default 0)",
+    )
+    shapes.add_argument(
+        "--bottles",
+        type=int,
+        default=0,
+        metavar="COUNT",
+        help="bottles (body, shoulder, neck and cap) added after the cups (default 0)",
     )
     shapes.set_defaults(func=_cmd_random_objects)

@@ -18,6 +18,11 @@ Open containers (`random_containers`: a bottom disc and a ring of thin walls, as
 stacking cups are built) come in many sizes, so that how large a rim round a bottom looks
 through the palm camera stops telling when to close: the policy learned that moment on the two
 cups' fixed sizes and waits over the larger-looking mug (docs/ablations.md, finding 28).
+
+Bottles (`random_bottles`: a round or flat body, a rounded shoulder, a neck and a cap, of its own
+colour where unprinted) stand taller than `grasp.TALL_OBJECT`, as the mustard and shampoo bottles do, unless they
+lie: the primitives' tall shapes are boxes and cylinders, and the policy turns the wrist to the
+top grasp over a new tall bottle (docs/ablations.md, findings 25 and 35).
 """
 
 from __future__ import annotations
@@ -55,6 +60,15 @@ CONTAINER_MASS = (0.02, 0.25)  # kg: a plastic cup to a full-walled mug
 CONTAINER_WALLS = 16
 WALL_HALF_THICKNESS = 0.001
 BOTTOM_HALF_THICKNESS = 0.0015
+# bottles: body half-height, round body radius, flat body half depth and half width, shoulder
+# half-height, neck radius and half-height, cap half-height (m); all stand taller than 0.11 m
+BOTTLE_BODY_HALF_HEIGHT = (0.045, 0.085)
+BOTTLE_ROUND_RADIUS = (0.022, 0.04)
+BOTTLE_FLAT_HALF = ((0.016, 0.028), (0.028, 0.045))
+BOTTLE_SHOULDER_HALF = (0.008, 0.03)
+BOTTLE_NECK_RADIUS = (0.008, 0.014)
+BOTTLE_NECK_HALF = (0.006, 0.02)
+BOTTLE_CAP_HALF = (0.005, 0.012)
 TITLES = ("FRESH", "CLEAN", "SOUP", "RICE", "TEA", "MILK", "OATS", "SALT", "SOAP", "JAM")
 
 
@@ -148,6 +162,74 @@ def random_container(rng: np.random.Generator, name: str) -> dict:
     }
 
 
+def _lying(primitive: dict) -> dict:
+    """`primitive` turned with its object onto its side (`LYING_QUAT`, about x)."""
+    x, y, z = primitive.get("pos", (0.0, 0.0, 0.0))
+    quat = _quat_multiply(LYING_QUAT, primitive.get("quat", (1.0, 0.0, 0.0, 0.0)))
+    return {**primitive, "pos": [x, -z, y], "quat": [round(q, 9) for q in quat]}
+
+
+def random_bottle(rng: np.random.Generator, name: str) -> dict:
+    """A bottle standing on its base (or, `LYING_SHARE` of the time, lying): a cylinder or a
+    flat box, an ellipsoid shoulder as wide as the body, a neck and a wider cap (of another
+    colour where the bottle is not printed), each overlapping the one below so the outline is
+    closed."""
+    half = rng.uniform(*BOTTLE_BODY_HALF_HEIGHT)
+    if rng.random() < 0.5:
+        radius = rng.uniform(*BOTTLE_ROUND_RADIUS)
+        across = (radius, radius)
+        body = {"type": "cylinder", "size": [radius, half]}
+    else:
+        across = tuple(rng.uniform(lo, hi) for lo, hi in BOTTLE_FLAT_HALF)
+        body = {"type": "box", "size": [*across, half]}
+    shoulder_half = rng.uniform(*BOTTLE_SHOULDER_HALF)
+    neck_radius = min(rng.uniform(*BOTTLE_NECK_RADIUS), 0.6 * min(across))
+    neck_half, cap_half = rng.uniform(*BOTTLE_NECK_HALF), rng.uniform(*BOTTLE_CAP_HALF)
+    neck_z = 2 * half + 0.7 * shoulder_half + neck_half
+    cap_z = neck_z + neck_half + 0.7 * cap_half
+    cap_rgb = colorsys.hsv_to_rgb(rng.random(), rng.uniform(0.0, 1.0), rng.uniform(0.1, 1.0))
+    parts = [
+        {**body, "pos": [0.0, 0.0, half]},
+        {"type": "ellipsoid", "size": [*across, shoulder_half], "pos": [0.0, 0.0, 2 * half]},
+        {"type": "cylinder", "size": [neck_radius, neck_half], "pos": [0.0, 0.0, neck_z]},
+        {
+            "type": "cylinder",
+            "size": [neck_radius + rng.uniform(0.001, 0.005), cap_half],
+            "pos": [0.0, 0.0, cap_z],
+            "rgba": [round(c, 3) for c in cap_rgb] + [1.0],
+        },
+    ]
+    if rng.random() < LYING_SHARE:
+        parts = [_lying(p) for p in parts]
+    parts = [
+        {
+            **p,
+            "size": [round(float(v), 4) for v in p["size"]],
+            "pos": [round(float(v), 6) for v in p["pos"]],
+        }
+        for p in parts
+    ]
+    hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
+    volume = sum(Primitive(p["type"], tuple(p["size"])).volume() for p in parts)
+    return {
+        "name": name,
+        "description": "random bottle",
+        "mass": round(float(np.clip(rng.uniform(*DENSITY) * volume, *MASS)), 3),
+        "rgba": [round(c, 3) for c in colorsys.hsv_to_rgb(hue, saturation, value)] + [1.0],
+        "primitives": parts,
+    }
+
+
+def random_bottles(count: int, seed: int, printed: bool = False) -> list[dict]:
+    """`count` bottles, from a stream of their own (as `random_containers`); `printed` gives
+    each a packaging print, as the shapes'."""
+    rng = np.random.default_rng([seed, 2])
+    bottles = [random_bottle(rng, f"bottle_{seed}_{i:03d}") for i in range(count)]
+    for obj in bottles if printed else ():
+        obj["print"] = random_print(obj["name"])
+    return bottles
+
+
 def random_containers(count: int, seed: int, printed: bool = False) -> list[dict]:
     """`count` open containers, from a stream of their own so that adding them leaves the
     primitives drawn with the same seed as they were; `printed` gives each the moulded plastic
@@ -202,11 +284,13 @@ def write_random_objects(
     printed: bool = False,
     tall_share: float | None = None,
     containers: int = 0,
+    bottles: int = 0,
 ) -> Path:
-    """Write `count` random objects and then `containers` open containers to `out`
-    (atomically) and return its path; `printed` wraps both in prints."""
+    """Write `count` random objects, then `containers` open containers and `bottles` bottles to
+    `out` (atomically) and return its path; `printed` wraps them all in prints."""
     out = Path(out)
     objects = random_objects(count, seed, printed, tall_share)
     objects += random_containers(containers, seed, printed)
+    objects += random_bottles(bottles, seed, printed)
     write_text_atomically(out, json.dumps(objects, indent=2) + "\n")
     return out
