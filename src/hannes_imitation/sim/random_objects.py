@@ -20,9 +20,9 @@ through the palm camera stops telling when to close: the policy learned that mom
 cups' fixed sizes and waits over the larger-looking mug (docs/ablations.md, finding 28).
 
 Bottles (`random_bottles`: a round or flat body, a rounded shoulder, a neck and a cap, of its own
-colour where unprinted) stand taller than `grasp.TALL_OBJECT`, as the mustard and shampoo bottles do, unless they
-lie: the primitives' tall shapes are boxes and cylinders, and the policy turns the wrist to the
-top grasp over a new tall bottle (docs/ablations.md, findings 25 and 35).
+colour where unprinted) stand taller than `grasp.TALL_OBJECT`, as the mustard and shampoo
+bottles do, unless they lie: the primitives' tall shapes are boxes and cylinders, and the policy
+turns the wrist to the top grasp over a new tall bottle (docs/ablations.md, findings 25 and 35).
 """
 
 from __future__ import annotations
