@@ -243,10 +243,10 @@ def _training_store(plan: Plan, stages: Stages, store: Path) -> Path:
                     plan.random_shapes,
                     plan.seed,
                     shapes_file,
-                    plan.printed_shapes,
-                    plan.tall_share,
-                    plan.open_containers,
-                    plan.random_bottles,
+                    printed=plan.printed_shapes,
+                    tall_share=plan.tall_share,
+                    containers=plan.open_containers,
+                    bottles=plan.random_bottles,
                 ),
             )
         )

@@ -66,10 +66,10 @@ def _cmd_random_objects(args) -> int:
         args.count,
         args.seed,
         args.out,
-        args.printed,
-        args.tall_share,
-        args.containers,
-        args.bottles,
+        printed=args.printed,
+        tall_share=args.tall_share,
+        containers=args.containers,
+        bottles=args.bottles,
     )
     names = ",".join(load_objects_file(out))  # checks every object as collect will load it
     print(f"{sum(counts)} random objects -> {out}")

@@ -281,6 +281,7 @@ def write_random_objects(
     count: int,
     seed: int,
     out: str | Path,
+    *,
     printed: bool = False,
     tall_share: float | None = None,
     containers: int = 0,
