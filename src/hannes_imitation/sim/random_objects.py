@@ -89,21 +89,29 @@ def random_print(name: str, style: str | None = None) -> dict:
     }
 
 
+def _random_rgba(rng: np.random.Generator) -> list[float]:
+    """A random body colour, from grey to saturated and never near black or white."""
+    hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
+    return [round(c, 3) for c in colorsys.hsv_to_rgb(hue, saturation, value)] + [1.0]
+
+
+def _household_mass(rng: np.random.Generator, volume: float) -> float:
+    """The mass (kg) of `volume` (m^3) at a household density, within what the hand lifts."""
+    return round(float(np.clip(rng.uniform(*DENSITY) * volume, *MASS)), 3)
+
+
 def random_object(rng: np.random.Generator, name: str) -> dict:
     kind = str(rng.choice(list(HALF_SIZES)))
     size = [round(float(rng.uniform(lo, hi)), 4) for lo, hi in HALF_SIZES[kind]]
     primitive = {"type": kind, "size": size}
     if kind in ("cylinder", "capsule") and rng.random() < LYING_SHARE:
         primitive["quat"] = list(LYING_QUAT)
-    hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
-    rgb = colorsys.hsv_to_rgb(hue, saturation, value)
-    volume = Primitive(kind, tuple(size)).volume()
-    mass = float(np.clip(rng.uniform(*DENSITY) * volume, *MASS))
+    rgba = _random_rgba(rng)
     return {
         "name": name,
         "description": f"random {kind}",
-        "mass": round(mass, 3),
-        "rgba": [round(c, 3) for c in rgb] + [1.0],
+        "mass": _household_mass(rng, Primitive(kind, tuple(size)).volume()),
+        "rgba": rgba,
         "primitives": [primitive],
     }
 
@@ -152,12 +160,12 @@ def random_container(rng: np.random.Generator, name: str) -> dict:
                 "quat": [round(q, 9) for q in _quat_multiply(turn, lean)],
             }
         )
-    hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
+    rgba = _random_rgba(rng)
     return {
         "name": name,
         "description": "random open container",
         "mass": round(float(rng.uniform(*CONTAINER_MASS)), 3),
-        "rgba": [round(c, 3) for c in colorsys.hsv_to_rgb(hue, saturation, value)] + [1.0],
+        "rgba": rgba,
         "primitives": [bottom, *walls],
     }
 
@@ -209,13 +217,13 @@ def random_bottle(rng: np.random.Generator, name: str) -> dict:
         }
         for p in parts
     ]
-    hue, saturation, value = rng.random(), rng.uniform(0.0, 0.9), rng.uniform(0.25, 0.95)
+    rgba = _random_rgba(rng)
     volume = sum(Primitive(p["type"], tuple(p["size"])).volume() for p in parts)
     return {
         "name": name,
         "description": "random bottle",
-        "mass": round(float(np.clip(rng.uniform(*DENSITY) * volume, *MASS)), 3),
-        "rgba": [round(c, 3) for c in colorsys.hsv_to_rgb(hue, saturation, value)] + [1.0],
+        "mass": _household_mass(rng, volume),
+        "rgba": rgba,
         "primitives": parts,
     }
 
