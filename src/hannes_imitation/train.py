@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .data.schema import GRAVITY_KEY
 from .data.store import DatasetStore
 from .device import DOFS
 from .errors import HannesError
@@ -163,6 +164,11 @@ class _Run:
                 raise HannesError("--dataset is required for a new run")
             self.config = config or PolicyConfig()
         self.store = DatasetStore(dataset)
+        if self.config.gravity_loss_weight > 0 and GRAVITY_KEY not in self.store.optional_keys:
+            raise HannesError(
+                f"gravity_loss_weight needs demonstrations that record {GRAVITY_KEY} (simulated "
+                f"ones, collected by this version); {dataset} has none"
+            )
         identities = episode_identities(self.store)
         self.fingerprint = dataset_fingerprint(identities)
         if resume:
@@ -219,14 +225,26 @@ class _Run:
         from .data.windows import BatchWindows, WindowDataset
 
         c = self.config
+        gravity = c.gravity_loss_weight > 0
         if self.frames is not None:
             data = BatchWindows(
-                self.frames, self.store, self.windows[part], c.obs_steps, c.horizon, c.obs_stride
+                self.frames,
+                self.store,
+                self.windows[part],
+                c.obs_steps,
+                c.horizon,
+                c.obs_stride,
+                gravity=gravity,
             )
             workers, collate = 0, BatchWindows.collate
         else:
             data = WindowDataset(
-                self.store.path, self.windows[part], c.obs_steps, c.horizon, c.obs_stride
+                self.store.path,
+                self.windows[part],
+                c.obs_steps,
+                c.horizon,
+                c.obs_stride,
+                gravity=gravity,
             )
             workers, collate = c.num_workers, None
         sampler = None
@@ -295,34 +313,46 @@ def _loss_module(policy):
             super().__init__()
             self.policy = policy
 
-        def forward(self, images, encoders, actions):
-            return self.policy.loss(images, encoders, actions)
+        def forward(self, images, encoders, actions, gravity=None):
+            return self.policy.loss(images, encoders, actions, gravity)
 
     return PolicyLoss(policy)
 
 
 def _to(batch: dict, device) -> tuple:
-    return tuple(batch[k].to(device, non_blocking=True) for k in ("images", "encoders", "actions"))
+    """(images, encoders, actions, gravity) on `device`; gravity None where the batch has none."""
+    return tuple(
+        batch[k].to(device, non_blocking=True) if k in batch else None
+        for k in ("images", "encoders", "actions", "gravity")
+    )
 
 
 def evaluate(policy, loader, device, seed: int, autocast) -> dict[str, float]:
-    """Validation noise-prediction loss and mean |error| of sampled chunks per DoF (units)."""
+    """Validation noise-prediction loss (the auxiliary target left out, so runs with and without
+    it compare) and mean |error| of sampled chunks per DoF (units); with the auxiliary head,
+    the mean angle between its gravity direction and the true one (degrees)."""
     import torch
 
     policy.eval()
     generator = torch.Generator(device).manual_seed(seed)
-    loss_sum, error_sum, n = 0.0, torch.zeros(len(DOFS)), 0
+    loss_sum, error_sum, angle_sum, n = 0.0, torch.zeros(len(DOFS)), 0.0, 0
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         torch.manual_seed(seed)
         for batch in loader:
-            images, encoders, actions = _to(batch, device)
+            images, encoders, actions, gravity = _to(batch, device)
             with autocast():
                 loss_sum += policy.loss(images, encoders, actions).item() * len(actions)
                 chunk = policy.predict(images, encoders, generator).chunk
+                if gravity is not None:
+                    predicted = policy.predicted_gravity(policy.frame_features(images))
+                    cosine = (predicted * gravity).sum(-1).clamp(-1.0, 1.0)
+                    angle_sum += torch.rad2deg(torch.arccos(cosine)).mean(1).sum().item()
             error_sum += (chunk.float() - actions).abs().mean(1).sum(0).cpu()
             n += len(actions)
     errors = (error_sum / n).tolist()
     metrics = {"val_loss": loss_sum / n, "val_action_error": sum(errors) / len(errors)}
+    if policy.gravity_head is not None:
+        metrics["val_gravity_error_deg"] = angle_sum / n
     metrics.update({f"val_action_error/{d.name}": e for d, e in zip(DOFS, errors, strict=True)})
     return metrics
 
@@ -392,10 +422,10 @@ class _Fit:
         counts = torch.zeros(n_windows, dtype=torch.int64, device=dev)
         bar.set_description(f"epoch {epoch + 1}/{c.epochs}")
         for batch in loader:
-            images, encoders, actions = _to(batch, dev)
+            images, encoders, actions, gravity = _to(batch, dev)
             counts.index_add_(0, batch["index"], torch.ones_like(batch["index"]))
             with self.autocast():
-                loss = self.model(images, encoders, actions)
+                loss = self.model(images, encoders, actions, gravity)
             self.optimizer.zero_grad(set_to_none=True)
             accelerator.backward(loss)
             if c.grad_clip is not None:

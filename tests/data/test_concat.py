@@ -5,6 +5,7 @@ from tests.helpers.tiny_store import write_tiny_store
 
 from hannes_imitation.cli import main
 from hannes_imitation.data.concat import concat_stores
+from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import DATA_KEYS, DatasetStore
 
 
@@ -34,3 +35,18 @@ def test_concat_refuses_one_store_or_an_existing_out_and_keeps_what_is_there(tmp
     assert DatasetStore(out).n_episodes == 4  # the store already written is kept
     assert main(["dataset", "concat", str(a), "--out", str(tmp_path / "one.zarr")]) == 2
     assert not (tmp_path / "one.zarr").exists()
+
+
+def test_concat_carries_the_camera_gravity_only_when_every_store_has_it(tmp_path):
+    a = write_tiny_store(tmp_path / "a.zarr", order=[0, 1], gravity=True)
+    b = write_tiny_store(tmp_path / "b.zarr", order=[2], gravity=True)
+    plain = write_tiny_store(tmp_path / "plain.zarr", order=[3])
+    concat_stores([a, b], tmp_path / "ab.zarr", progress=False)
+    joined = DatasetStore(tmp_path / "ab.zarr")
+    assert joined.optional_keys == (GRAVITY_KEY,)
+    np.testing.assert_array_equal(
+        joined.episode(2, [GRAVITY_KEY])[GRAVITY_KEY],
+        DatasetStore(b).episode(0, [GRAVITY_KEY])[GRAVITY_KEY],
+    )
+    concat_stores([a, plain], tmp_path / "mixed.zarr", progress=False)
+    assert DatasetStore(tmp_path / "mixed.zarr").optional_keys == ()

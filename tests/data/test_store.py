@@ -3,6 +3,7 @@ import pytest
 import zarr
 
 from hannes_imitation.data.check import check_store
+from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import DatasetStore, StoreWriter
 from hannes_imitation.errors import HannesError, InvalidStoreError
 
@@ -95,6 +96,30 @@ def test_writer_refuses_bad_episodes_and_writes_nothing(tmp_path, change, messag
             writer.append(episode, {"scenario": "table"})
     store = DatasetStore(path)
     assert store.n_episodes == 0 and not store.check.notes
+
+
+def _gravity(length):
+    return np.tile([0.0, -1.0, 0.0], (length, 1))
+
+
+def test_camera_gravity_is_kept_for_every_episode_or_for_none(tmp_path):
+    path = tmp_path / "s.zarr"
+    with StoreWriter.create(path) as writer:
+        writer.append({**_episode(4, 0), GRAVITY_KEY: _gravity(4)}, {"scenario": "table"})
+        with pytest.raises(HannesError, match="this one has not"):
+            writer.append(_episode(2, 1), {"scenario": "table"})
+        with pytest.raises(HannesError, match=r"\(N, 3\)"):
+            writer.append({**_episode(2, 1), GRAVITY_KEY: np.zeros((2, 2))}, {"scenario": "-"})
+    with StoreWriter.open(path) as writer:
+        writer.append({**_episode(3, 1), GRAVITY_KEY: 0.5 * _gravity(3)}, {"scenario": "shelf"})
+    store = DatasetStore(path)
+    assert store.optional_keys == (GRAVITY_KEY,) and store.n_steps == 7
+    np.testing.assert_array_equal(store.episode(1, [GRAVITY_KEY])[GRAVITY_KEY], 0.5 * _gravity(3))
+    assert DatasetStore(write_authors_store(tmp_path / "authors.zarr")).optional_keys == ()
+    with StoreWriter.create(tmp_path / "plain.zarr") as writer:
+        writer.append(_episode(2), {"scenario": "table"})
+        with pytest.raises(HannesError, match="the store's episodes have not"):
+            writer.append({**_episode(2), GRAVITY_KEY: _gravity(2)}, {"scenario": "table"})
 
 
 def test_writer_refuses_bad_labels(tmp_path):

@@ -7,14 +7,18 @@ from pathlib import Path
 
 import numpy as np
 
+from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import StoreWriter
 from hannes_imitation.device import CAMERA
 
 SCENARIOS = ("table", "shelf", "-")
 
 
-def tiny_episode(index: int, length: int = 20) -> tuple[dict[str, np.ndarray], dict]:
-    """Brightness ramps with the step and sets the hand; the red channel sets F/E and P/S."""
+def tiny_episode(
+    index: int, length: int = 20, gravity: bool = False
+) -> tuple[dict[str, np.ndarray], dict]:
+    """Brightness ramps with the step and sets the hand; the red channel sets F/E and P/S. With
+    `gravity`, the camera's roll also ramps with the brightness, from -60 to +60 degrees."""
     t = np.arange(length, dtype=np.float32)
     brightness = 20 + 200 * t / max(length - 1, 1)
     red = 40 + 35 * (index % 6)
@@ -32,6 +36,9 @@ def tiny_episode(index: int, length: int = 20) -> tuple[dict[str, np.ndarray], d
         "mes_hand": 3000 + 240 * np.concatenate(([hand[0]], hand[:-1])),
         "mes_wrist_FE": 3000 + 240 * fe,
     }
+    if gravity:
+        roll = np.radians(-60 + 120 * t / max(length - 1, 1))
+        episode[GRAVITY_KEY] = np.stack([np.sin(roll), -np.cos(roll), np.zeros(length)], 1)
     label = {
         "scenario": SCENARIOS[index % 3],
         "object": f"obj{index}",
@@ -42,12 +49,12 @@ def tiny_episode(index: int, length: int = 20) -> tuple[dict[str, np.ndarray], d
 
 
 def write_tiny_store(
-    path: Path, n_episodes: int = 6, length: int = 20, order=None, lengths=None
+    path: Path, n_episodes: int = 6, length: int = 20, order=None, lengths=None, gravity=False
 ) -> Path:
     """Episodes `order` (default 0..n-1) written in that order; `lengths` per episode."""
     order = range(n_episodes) if order is None else order
     with StoreWriter.create(path) as writer:
         for i in order:
             episode_length = lengths[i] if lengths is not None else length
-            writer.append(*tiny_episode(i, episode_length))
+            writer.append(*tiny_episode(i, episode_length, gravity))
     return path

@@ -216,6 +216,27 @@ def test_options_train_bf16_random_crop_batch_norm_ddim_strided_frames(store, tm
     assert runner.obs_stride == 3 and runner.model.cache_frames >= 4
 
 
+def test_the_gravity_target_is_learned_and_needs_a_store_that_records_it(store, tmp_path):
+    from hannes_imitation.control.policies import DiffusionPolicyRunner, inference_model
+
+    config = PolicyConfig(**{**TINY.to_dict(), "epochs": 8, "gravity_loss_weight": 1.0})
+    with pytest.raises(HannesError, match="camera_gravity"):
+        train(store, tmp_path / "plain", config, progress=False)
+    assert not (tmp_path / "plain").exists()
+    recorded = write_tiny_store(tmp_path / "g.zarr", n_episodes=5, length=14, gravity=True)
+    result = train(recorded, tmp_path / "run", config, progress=False)
+    errors = [h["val_gravity_error_deg"] for h in result.history]
+    # a constant guess is off by 30 degrees on average over the tiny store's +-60 degree rolls
+    assert errors[-1] < 0.6 * errors[0] and errors[-1] < 27, errors
+    policy = load_policy(tmp_path / "run" / BEST)
+    assert policy.gravity_head is not None  # saved and loaded; inference does not use it
+    runner = DiffusionPolicyRunner(inference_model(policy, "exact"))
+    assert runner.obs_stride == config.obs_stride
+    paper = replace(config, gravity_loss_weight=0.0, epochs=1)
+    plain = train(store, tmp_path / "paper", paper, progress=False)
+    assert "val_gravity_error_deg" not in plain.history[0]
+
+
 def test_episodes_too_short_for_a_window_are_refused_before_writing(tmp_path):
     store = write_tiny_store(tmp_path / "short.zarr", n_episodes=3, length=3)
     with pytest.raises(HannesError, match="at least 4 steps"):

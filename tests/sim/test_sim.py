@@ -1,12 +1,14 @@
 """The simulated prosthesis: joint unit maps, camera, determinism, expert, collection, gym env."""
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
 import hannes_imitation.sim  # noqa: F401  (registers HannesGrasp-v0)
 from hannes_imitation.cli import main
 from hannes_imitation.data.merge import merge
+from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.device import (
     CAMERA,
@@ -137,6 +139,9 @@ def test_collected_store_validates_and_raw_recordings_merge(tmp_path):
         "source": "sim",
         "success": True,
     }
+    gravity = store.episode(0, [GRAVITY_KEY])[GRAVITY_KEY]
+    assert store.optional_keys == (GRAVITY_KEY,) and gravity.shape == (store.episode_lengths[0], 3)
+    np.testing.assert_allclose(np.linalg.norm(gravity, axis=1), 1.0, atol=1e-5)
     report = merge([tmp_path / "raw"], tmp_path / "merged.zarr", progress=False)
     merged = DatasetStore(tmp_path / "merged.zarr")
     np.testing.assert_array_equal(merged.episode_lengths, store.episode_lengths)
@@ -263,3 +268,14 @@ def test_unknown_renderer_is_one_line_with_the_fix():
     assert done.returncode == 2
     assert done.stderr.startswith("error: MUJOCO_GL='nonsense' is not a renderer")
     assert "libegl1" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_camera_gravity_turns_with_the_wrist():
+    """The auxiliary target is the palm camera's own: turning P/S by 30 degrees turns gravity
+    in the camera frame by nearly as much (the camera looks along the forearm only roughly)."""
+    sim = GraspSim("table", "013_apple", 0, camera=False)
+    before = sim.camera_gravity()
+    sim.data.qpos[sim._qpos["wrist_PS"]] += np.radians(30)
+    mujoco.mj_forward(sim.model, sim.data)
+    turned = np.degrees(np.arccos(np.clip(before @ sim.camera_gravity(), -1, 1)))
+    assert 20 < turned <= 30.5

@@ -25,6 +25,7 @@ from .schema import (
     LABEL_ATTR,
     LOWDIM_KEYS,
     META_GROUP,
+    OPTIONAL_KEYS,
     SCHEMA_ATTR,
 )
 
@@ -108,6 +109,17 @@ def _check_arrays(data: zarr.Group, check: StoreCheck) -> dict[str, zarr.Array]:
                 check.problems.append(
                     f"{DATA_GROUP}/{key} has dtype {arr.dtype}, expected a numeric dtype"
                 )
+    for key in OPTIONAL_KEYS:
+        arr = _member(data, key)
+        if arr is None:
+            continue
+        arrays[key] = arr
+        check.array_lengths[key] = arr.shape[0] if arr.ndim else 0
+        if arr.ndim != 2 or arr.shape[1] != 3 or not np.issubdtype(arr.dtype, np.floating):
+            check.problems.append(
+                f"{DATA_GROUP}/{key} has shape {tuple(arr.shape)} {arr.dtype}, "
+                "expected (N, 3) floats"
+            )
     return arrays
 
 
@@ -219,7 +231,7 @@ def _check_labels(labels: list[dict], check: StoreCheck) -> None:
 
 def _check_finite(arrays: dict[str, zarr.Array], check: StoreCheck) -> None:
     n_steps = check.n_steps
-    for key in LOWDIM_KEYS:
+    for key in (*LOWDIM_KEYS, *OPTIONAL_KEYS):
         arr = arrays.get(key)
         if arr is None or not np.issubdtype(arr.dtype, np.floating):
             continue

@@ -13,24 +13,27 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..errors import HannesError
+from .schema import DATA_KEYS, OPTIONAL_KEYS
 from .store import DatasetStore, building_store
 
 
 def concat_stores(
     sources: list[str | Path], out: str | Path, *, overwrite: bool = False, progress: bool = True
 ) -> int:
-    """Write the episodes of `sources` into a new store at `out`; returns how many."""
+    """Write the episodes of `sources` into a new store at `out`; returns how many. An optional
+    array (`schema.OPTIONAL_KEYS`) is carried when every source holds it."""
     if len(sources) < 2:
         raise HannesError("concat needs at least two stores")
     stores = [DatasetStore(path) for path in sources]
     total = sum(s.n_episodes for s in stores)
+    keys = DATA_KEYS + tuple(k for k in OPTIONAL_KEYS if all(k in s.optional_keys for s in stores))
     with (
         building_store(out, overwrite=overwrite) as writer,
         tqdm(total=total, unit="episode", desc="concat", disable=not progress) as bar,
     ):
         for store in stores:
             for episode in range(store.n_episodes):
-                writer.append(store.episode(episode), store.labels[episode])
+                writer.append(store.episode(episode, keys), store.labels[episode])
                 bar.update()
         writer.annotate(
             "concatenated_from",

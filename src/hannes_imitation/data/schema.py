@@ -16,6 +16,12 @@ ACTION_KEYS: tuple[str, ...] = tuple(d.action_key for d in DOFS)
 ENCODER_KEYS: tuple[str, ...] = tuple(d.encoder_key for d in ENCODED_DOFS)
 LOWDIM_KEYS: tuple[str, ...] = ACTION_KEYS + ENCODER_KEYS
 DATA_KEYS: tuple[str, ...] = (IMAGE_KEY, *LOWDIM_KEYS)
+#: Privileged and optional, (N, 3) float32: the unit direction of gravity in the palm camera's
+#: frame (MuJoCo camera axes: x right, y up, z out of the lens), which gives the camera's roll
+#: and pitch. Only the simulation knows it (the device has no P/S encoder); a store holds it for
+#: all of its episodes or for none, and training can regress it as an auxiliary target.
+GRAVITY_KEY = "camera_gravity"
+OPTIONAL_KEYS: tuple[str, ...] = (GRAVITY_KEY,)
 IMAGE_SHAPE: tuple[int, int, int] = CAMERA.policy_shape
 
 DATA_GROUP = "data"

@@ -31,6 +31,7 @@ from .schema import (
     IMAGE_SHAPE,
     LABEL_ATTR,
     META_GROUP,
+    OPTIONAL_KEYS,
     SCHEMA_ATTR,
 )
 from .zarr_io import COMPRESSOR, open_group, remove_partial_files
@@ -56,6 +57,8 @@ class DatasetStore:
         self.labels: list[dict] = check.labels
         self._data = self._group[DATA_GROUP]
         self._lowdim: dict[str, np.ndarray] = {}
+        #: the optional arrays (`schema.OPTIONAL_KEYS`) this store holds, for every episode
+        self.optional_keys: tuple[str, ...] = tuple(k for k in OPTIONAL_KEYS if k in self._data)
 
     @property
     def n_episodes(self) -> int:
@@ -116,15 +119,16 @@ class DatasetStore:
 def _validate_episode(episode: Mapping[str, np.ndarray], label: dict) -> dict[str, np.ndarray]:
     """Check one episode before anything is written; return its arrays in stored form."""
     missing = [k for k in DATA_KEYS if k not in episode]
-    extra = [k for k in episode if k not in DATA_KEYS]
+    extra = [k for k in episode if k not in DATA_KEYS + OPTIONAL_KEYS]
     if missing or extra:
         raise HannesError(
             "episode arrays must be exactly "
             + ", ".join(DATA_KEYS)
+            + f" (and optionally {', '.join(OPTIONAL_KEYS)})"
             + (f"; missing {', '.join(missing)}" if missing else "")
             + (f"; unknown {', '.join(extra)}" if extra else "")
         )
-    arrays = {k: np.asarray(episode[k]) for k in DATA_KEYS}
+    arrays = {k: np.asarray(episode[k]) for k in DATA_KEYS + OPTIONAL_KEYS if k in episode}
     lengths = {k: len(v) if v.ndim else 0 for k, v in arrays.items()}
     if len(set(lengths.values())) != 1:
         raise HannesError(f"episode arrays have different lengths: {lengths}")
@@ -145,6 +149,15 @@ def _validate_episode(episode: Mapping[str, np.ndarray], label: dict) -> dict[st
         if not np.all(np.isfinite(values)):
             raise HannesError(f"{key} has non-finite values")
         out[key] = values.reshape(n, 1).astype(np.float32)
+    for key in OPTIONAL_KEYS:
+        if key not in arrays:
+            continue
+        values = arrays[key]
+        if values.shape != (n, 3) or not np.issubdtype(values.dtype, np.number):
+            raise HannesError(f"{key} must be numeric of shape (N, 3), got {values.shape}")
+        if not np.all(np.isfinite(values)):
+            raise HannesError(f"{key} has non-finite values")
+        out[key] = values.astype(np.float32)
     if not isinstance(label, dict) or label.get("scenario") not in SCENARIO_FROM_STORED:
         raise HannesError(
             f"label must be a dict whose 'scenario' is one of {VALID_STORED_SCENARIOS}, "
@@ -236,7 +249,7 @@ class StoreWriter:
     def _rollback_uncommitted(self, check: StoreCheck) -> None:
         """Drop an interrupted append's leftovers so plain zarr readers see a clean store."""
         data, meta = self._group[DATA_GROUP], self._group[META_GROUP]
-        for key in DATA_KEYS:
+        for key in self._keys():
             if data[key].shape[0] > self._n_steps:
                 data[key].resize((self._n_steps, *data[key].shape[1:]))
         ends = meta[EPISODE_ENDS]
@@ -252,14 +265,39 @@ class StoreWriter:
     def n_steps(self) -> int:
         return self._n_steps
 
+    def _keys(self) -> tuple[str, ...]:
+        """The arrays this store holds: the schema's, and the optional ones it was given."""
+        data = self._group[DATA_GROUP]
+        return DATA_KEYS + tuple(k for k in OPTIONAL_KEYS if k in data)
+
+    def _match_optional(self, arrays: Mapping[str, np.ndarray]) -> None:
+        """An optional array is held for every episode or for none: the first episode decides,
+        and its array is created then."""
+        data = self._group[DATA_GROUP]
+        for key in OPTIONAL_KEYS:
+            held, given = key in data, key in arrays
+            if held and not given:
+                raise HannesError(f"the store's episodes have {key} and this one has not")
+            if given and not held:
+                if self.n_episodes:
+                    raise HannesError(f"this episode has {key} and the store's episodes have not")
+                data.create_array(
+                    key,
+                    shape=(0, 3),
+                    chunks=(LOWDIM_CHUNK_STEPS, 3),
+                    dtype="float32",
+                    compressors=COMPRESSOR,
+                )
+
     def append(self, episode: Mapping[str, np.ndarray], label: dict) -> int:
         """Append one episode; returns its index. Either all of it is committed or none."""
         arrays = _validate_episode(episode, label)
+        self._match_optional(arrays)
         n = len(arrays[IMAGE_KEY])
         data, meta = self._group[DATA_GROUP], self._group[META_GROUP]
         start, stop = self._n_steps, self._n_steps + n
         # Explicit positions, not append(): leftovers of a failed append are overwritten.
-        for key in DATA_KEYS:
+        for key in self._keys():
             data[key].resize((stop, *data[key].shape[1:]))
             data[key][start:stop] = arrays[key]
         meta[EPISODE_ENDS].resize((self.n_episodes + 1,))

@@ -29,7 +29,7 @@ import torch
 from torch.utils.data import Dataset
 
 from ..errors import HannesError
-from .schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY, LOWDIM_KEYS
+from .schema import ACTION_KEYS, ENCODER_KEYS, GRAVITY_KEY, IMAGE_KEY, LOWDIM_KEYS
 from .store import DatasetStore
 
 #: frames are decoded into RAM when they take at most this share of the available memory
@@ -156,7 +156,8 @@ class WindowDataset(Dataset):
     the low-dimensional arrays (a few MB even at the paper's size) are read once and kept.
 
     Items: ``images`` (To, 3, H, W) uint8, ``encoders`` (To, 2) and ``actions`` (horizon, 3)
-    float32 in stored units. The store is opened lazily in each worker process."""
+    float32 in stored units, and with `gravity` the observed steps' ``gravity`` (To, 3). The
+    store is opened lazily in each worker process."""
 
     def __init__(
         self,
@@ -165,11 +166,14 @@ class WindowDataset(Dataset):
         obs_steps: int,
         horizon: int,
         obs_stride: int = 1,
+        *,
+        gravity: bool = False,
     ):
         self.store_path = Path(store_path)
         self.windows = np.asarray(windows, dtype=np.int64)
         self.obs_offsets = observation_offsets(obs_steps, obs_stride)
         self.horizon = horizon
+        self.lowdim_keys = LOWDIM_KEYS + ((GRAVITY_KEY,) if gravity else ())
         self._store: DatasetStore | None = None
         self._lowdim: dict[str, np.ndarray] = {}
 
@@ -181,7 +185,7 @@ class WindowDataset(Dataset):
         if self._store is None:
             self._store = DatasetStore(self.store_path)
             n = self._store.n_steps
-            self._lowdim = {key: self._store.read(key, 0, n) for key in LOWDIM_KEYS}
+            self._lowdim = {key: self._store.read(key, 0, n) for key in self.lowdim_keys}
         return self._store
 
     def __len__(self) -> int:
@@ -199,7 +203,7 @@ class WindowDataset(Dataset):
         lo, hi = int(obs_rows.min()), int(obs_rows.max()) + 1
         images = self.store.read(IMAGE_KEY, lo, hi)[obs_rows - lo]
         act_rows = self._steps(episode, start, np.arange(self.horizon))
-        return {
+        item = {
             "images": torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))),
             "encoders": torch.from_numpy(
                 np.concatenate([self._lowdim[k][obs_rows] for k in ENCODER_KEYS], 1)
@@ -208,6 +212,9 @@ class WindowDataset(Dataset):
                 np.concatenate([self._lowdim[k][act_rows] for k in ACTION_KEYS], 1)
             ),
         }
+        if GRAVITY_KEY in self._lowdim:
+            item["gravity"] = torch.from_numpy(self._lowdim[GRAVITY_KEY][obs_rows])
+        return item
 
 
 def available_memory() -> int | None:
@@ -254,7 +261,7 @@ def window_rows(store: DatasetStore, windows: np.ndarray, offsets: np.ndarray) -
 
 class BatchWindows(Dataset):
     """The windows of `WindowDataset`, gathered a batch at a time from frames in RAM: a batch is
-    three index operations on whole arrays (`__getitems__`), no per-window Python. Images come
+    a few index operations on whole arrays (`__getitems__`), no per-window Python. Images come
     as a (B, To, 3, H, W) view of channels-last frames, the layout the encoder trains in.
 
     Use with a DataLoader whose `collate_fn` is `BatchWindows.collate` (batches are built
@@ -268,6 +275,8 @@ class BatchWindows(Dataset):
         obs_steps: int,
         horizon: int,
         obs_stride: int = 1,
+        *,
+        gravity: bool = False,
     ):
         self.frames = torch.from_numpy(frames)
         offsets = observation_offsets(obs_steps, obs_stride)
@@ -279,6 +288,7 @@ class BatchWindows(Dataset):
             return torch.from_numpy(np.concatenate([store.read(k, 0, n) for k in keys], 1))
 
         self.encoders, self.actions = columns(ENCODER_KEYS), columns(ACTION_KEYS)
+        self.gravity = columns((GRAVITY_KEY,)) if gravity else None
 
     def __len__(self) -> int:
         return len(self.obs_rows)
@@ -286,11 +296,14 @@ class BatchWindows(Dataset):
     def __getitems__(self, indices) -> dict[str, torch.Tensor]:
         index = torch.as_tensor(indices, dtype=torch.int64)
         obs = self.obs_rows[index]
-        return {
+        batch = {
             "images": self.frames[obs].permute(0, 1, 4, 2, 3),
             "encoders": self.encoders[obs],
             "actions": self.actions[self.act_rows[index]],
         }
+        if self.gravity is not None:
+            batch["gravity"] = self.gravity[obs]
+        return batch
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         return {k: v[0] for k, v in self.__getitems__([index]).items()}

@@ -45,6 +45,12 @@ class PolicyConfig:
     # in 1 +- `colour_jitter`, hue turned by up to +-`hue_jitter` of a turn, one draw per sample.
     colour_jitter: float = 0.0
     hue_jitter: float = 0.0
+    # Auxiliary target (none in the paper): with a weight above 0, a linear head regresses
+    # gravity's direction in the palm camera's frame (privileged, recorded only by the
+    # simulation) from each frame's features, and its mean squared error, times the weight, is
+    # added to the denoising loss. It asks the encoder to read the camera's roll, which the
+    # device has no encoder for.
+    gravity_loss_weight: float = 0.0
     # False: the encoder readings are masked out of the observation (the policy sees images
     # alone), the ablation that tests for causal confusion from the hand's own encoder.
     encoder_inputs: bool = True
@@ -121,6 +127,8 @@ class PolicyConfig:
             p.append(f"crop_shape {self.crop_shape} must fit in image_shape {self.image_shape}")
         if not (0.0 <= self.colour_jitter <= 1.0 and 0.0 <= self.hue_jitter <= 0.5):
             p.append("colour_jitter must be in [0, 1] and hue_jitter in [0, 0.5] (of a turn)")
+        if not self.gravity_loss_weight >= 0.0:
+            p.append("gravity_loss_weight must be at least 0")
         if self.num_inference_steps > self.num_train_timesteps:
             p.append("num_inference_steps must not exceed num_train_timesteps")
         if self.sampler == "ddpm" and self.num_inference_steps != self.num_train_timesteps:

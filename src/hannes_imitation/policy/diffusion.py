@@ -69,6 +69,9 @@ class DiffusionPolicy(nn.Module):
             n_groups=config.n_groups,
             cond_predict_scale=config.cond_predict_scale,
         )
+        # Only trained (and saved) when the config weights the auxiliary target; never used
+        # in inference.
+        self.gravity_head = nn.Linear(FEATURE_DIM, 3) if config.gravity_loss_weight > 0 else None
         self.train_scheduler = make_scheduler(config)
         self.sample_scheduler = make_scheduler(config, config.sampler)
 
@@ -82,19 +85,42 @@ class DiffusionPolicy(nn.Module):
 
     def global_condition(self, images: torch.Tensor, encoders: torch.Tensor) -> torch.Tensor:
         """Per step: 512 image features then the normalized encoders; steps concatenated."""
+        return self._condition(self.frame_features(images), encoders)
+
+    def frame_features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, To, 512) features of each observed frame."""
         b, to = images.shape[:2]
-        features = self.vision(images.flatten(0, 1)).reshape(b, to, FEATURE_DIM)
+        return self.vision(images.flatten(0, 1)).reshape(b, to, FEATURE_DIM)
+
+    def _condition(self, features: torch.Tensor, encoders: torch.Tensor) -> torch.Tensor:
         scale, offset = self.encoder_affine(encoders.float())
         lowdim = encoders.float() * scale + offset
-        return torch.cat((features, lowdim), dim=-1).reshape(b, -1)
+        return torch.cat((features, lowdim), dim=-1).reshape(len(features), -1)
 
-    def loss(self, images: torch.Tensor, encoders: torch.Tensor, actions: torch.Tensor):
+    def predicted_gravity(self, features: torch.Tensor) -> torch.Tensor:
+        """The auxiliary head's unit gravity direction in the camera frame, per frame."""
+        return F.normalize(self.gravity_head(features).float(), dim=-1)
+
+    def loss(
+        self,
+        images: torch.Tensor,
+        encoders: torch.Tensor,
+        actions: torch.Tensor,
+        gravity: torch.Tensor | None = None,
+    ):
         """Mean squared error of the denoiser's target over the whole (horizon, 3) chunk, for
         `noisings_per_sample` noisings of each chunk under one encoding of its observation.
-        In training mode the images are colour-jittered first, when the config asks for it."""
+        In training mode the images are colour-jittered first, when the config asks for it.
+        Given the observed frames' gravity (B, To, 3) and a head for it, the auxiliary error,
+        weighted, is added."""
         if self.colour_jitter.active:
             images = self.colour_jitter(unit_float(images))
-        cond = self.global_condition(images, encoders)
+        features = self.frame_features(images)
+        cond = self._condition(features, encoders)
+        auxiliary = 0.0
+        if gravity is not None and self.gravity_head is not None:
+            error = F.mse_loss(self.gravity_head(features).float(), gravity.float())
+            auxiliary = self.config.gravity_loss_weight * error
         clean = self.normalizer.action.normalize(actions.float())
         if self.config.noisings_per_sample > 1:
             cond = cond.repeat_interleave(self.config.noisings_per_sample, dim=0)
@@ -106,7 +132,7 @@ class DiffusionPolicy(nn.Module):
         noisy = self.train_scheduler.add_noise(clean, noise, steps)
         predicted = self.unet(noisy, steps, cond)
         target = noise if self.config.prediction_type == "epsilon" else clean
-        return F.mse_loss(predicted.float(), target)
+        return F.mse_loss(predicted.float(), target) + auxiliary
 
     @torch.no_grad()
     def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -24,6 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..data.raw import RawDemoWriter
+from ..data.schema import GRAVITY_KEY
 from ..data.store import building_store
 from ..device import DOFS, ENCODED_DOFS
 from ..errors import HannesError
@@ -53,6 +54,7 @@ class Demo:
     actions: np.ndarray  # (T, 3)
     raw_frames: list[np.ndarray] | None = None
     distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
+    camera_gravity: np.ndarray | None = None  # (T, 3) privileged, an auxiliary training target
     perturbations: tuple[WristPerturbation | HandDelay, ...] = ()
 
     def label(self) -> dict:
@@ -72,6 +74,8 @@ class Demo:
         episode = {"image_in_hand": self.images}
         episode.update({d.action_key: self.actions[:, i] for i, d in enumerate(DOFS)})
         episode.update({d.encoder_key: self.encoders[:, i] for i, d in enumerate(ENCODED_DOFS)})
+        if self.camera_gravity is not None:
+            episode[GRAVITY_KEY] = self.camera_gravity
         return episode
 
 
@@ -107,7 +111,7 @@ def run_demo(
         perturbations.append(WristPerturbation.draw(rng, expert.reaction_s, arrival_s, ps_plan_deg))
     if perturb_hand > 0 and rng.random() < perturb_hand:
         perturbations.append(HandDelay.draw(rng, arrival_s))
-    images, encoders, actions, raw_frames, distances = [], [], [], [], []
+    images, encoders, actions, raw_frames, distances, gravity = [], [], [], [], [], []
     observation = sim.observe()
     tail = SuccessTail()
     try:
@@ -117,6 +121,7 @@ def run_demo(
             encoders.append(observation.encoders)
             actions.append(command)
             distances.append(sim.distance_to_grasp_m())
+            gravity.append(sim.camera_gravity())
             if raw:
                 raw_frames.append(observation.raw_frame)
             observation = sim.step(executed(perturbations, sim.time, command))
@@ -136,6 +141,7 @@ def run_demo(
         np.stack(actions),
         raw_frames if raw else None,
         np.array(distances),
+        np.stack(gravity),
         tuple(perturbations),
     )
 

@@ -158,6 +158,7 @@ class GraspSim:
         self._partner = m.body(PARTNER_HAND).mocapid[0] if self.scenario == "handover" else None
         self._weld = m.equality(HANDOVER_WELD).id if self.scenario == "handover" else None
         self._palm = palm
+        self._camera = m.cam("palm_camera").id
         forearm = m.joint("user_x").bodyid[0]
         self._user_bodies = {b for b in range(m.nbody) if self._in_subtree(b, forearm)}
 
@@ -237,6 +238,12 @@ class GraspSim:
     @property
     def palm_centre(self) -> np.ndarray:
         return self.data.xpos[self._palm].copy()
+
+    def camera_gravity(self) -> np.ndarray:
+        """Gravity's unit direction in the palm camera's frame (x right, y up, z out of the
+        lens): privileged, the camera's roll and pitch that only its picture shows the device."""
+        rotation = self.data.cam_xmat[self._camera].reshape(3, 3)  # camera axes in world
+        return rotation.T @ np.array([0.0, 0.0, -1.0])
 
     def distance_to_grasp_m(self) -> float:
         """How far the forearm still is from the grasp pose (privileged; 0 once arrived): the
