@@ -15,7 +15,7 @@ from pathlib import Path
 from .evaluate import format_rate
 from .pipeline import load_report
 from .provenance import caption_figure, machine_label, policy_label
-from .tasks import SCENARIOS
+from .tasks import SCENARIO_TITLE, SCENARIOS
 
 # The paper's Tables II and III (successes out of 10 on the physical hand) and Table IV (%).
 PAPER_TABLE_II = {
@@ -132,6 +132,31 @@ def _validation(out: Path, docs_images: Path) -> list[str]:
         "distributions as a figure without numbers (its Fig. 3).",
         "",
     ]
+    return lines + _gravity_lines(report, out, docs_images)
+
+
+def _gravity_lines(report: dict, out: Path, docs_images: Path) -> list[str]:
+    """How well the auxiliary head reads the camera's gravity, where the policy has one."""
+    table = report.get("gravity_error_deg")
+    if not table:
+        return []
+    scenarios = ", ".join(
+        f"{SCENARIO_TITLE[s]} {table[f'scenario/{s}']['mean']:.1f}"
+        for s in SCENARIOS
+        if f"scenario/{s}" in table
+    )
+    lines = [
+        f"The auxiliary head (`gravity_loss_weight`) reads gravity's direction in the camera "
+        f"frame from single frames of these episodes with a mean error of "
+        f"{table['all']['mean']:.1f} degrees (90th percentile {table['all']['p90']:.1f}; one "
+        f"constant direction, the training episodes' mean, scores "
+        f"{table['all']['constant_mean']:.1f}); per scenario, {scenarios}.",
+        "",
+    ]
+    figure = out / "validate" / "camera_gravity.png"
+    if figure.exists():
+        shutil.copy(figure, docs_images / "results_camera_gravity.png")
+        lines += ["![camera roll](images/results_camera_gravity.png)", ""]
     return lines
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data.schema import ACTION_KEYS, ENCODER_KEYS, IMAGE_KEY
+from .data.schema import ACTION_KEYS, ENCODER_KEYS, GRAVITY_KEY, IMAGE_KEY
 from .data.store import DatasetStore
 from .device import DOFS
 from .errors import HannesError
@@ -99,6 +99,85 @@ def predict_episode(policy, store, episode: int, generator, device, batch_size: 
     recorded[inside] = actions[target[inside]]
     predicted = np.where(inside[..., None], predicted, np.nan)
     return newest, predicted, recorded
+
+
+def predict_gravity(policy, store, episode: int, device, batch_size: int):
+    """The auxiliary head's gravity direction for every frame of an episode, and the recorded
+    one: two (T, 3) arrays in the camera frame."""
+    import torch
+
+    images = torch.from_numpy(store.episode(episode, (IMAGE_KEY,))[IMAGE_KEY]).permute(0, 3, 1, 2)
+    predicted = []
+    with torch.no_grad():
+        for lo in range(0, len(images), batch_size):
+            frames = images[lo : lo + batch_size, None].to(device)  # each frame on its own
+            features = policy.frame_features(frames)
+            predicted.append(policy.predicted_gravity(features)[:, 0].cpu().numpy())
+    recorded = store.episode(episode, (GRAVITY_KEY,))[GRAVITY_KEY]
+    return np.concatenate(predicted), recorded
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angles between unit vectors on the last axis, degrees."""
+    return np.degrees(np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0)))
+
+
+def image_roll_deg(gravity: np.ndarray) -> np.ndarray:
+    """Where gravity points in the picture (degrees from the image's down, towards its right):
+    the camera's roll, the part of the direction a P/S turn changes most."""
+    return np.degrees(np.arctan2(gravity[..., 0], -gravity[..., 1]))
+
+
+def gravity_table(
+    results: list[EpisodeErrors], gravity: dict[int, tuple], constant: np.ndarray
+) -> dict:
+    """Mean and 90th percentile angle between the head's and the recorded gravity, per frame,
+    over all episodes, per scenario and per object; beside it the mean angle of `constant`, one
+    direction for every frame (the training episodes' mean): what reading nothing scores."""
+    groups = {"all": list(gravity)}
+    for key in ("scenario", "object"):
+        for r in results:
+            groups.setdefault(f"{key}/{getattr(r, key)}", []).append(r.episode)
+    table = {}
+    for name, episodes in groups.items():
+        errors = np.concatenate([angle_deg(*gravity[e]) for e in episodes])
+        recorded = np.concatenate([gravity[e][1] for e in episodes])
+        table[name] = {
+            "frames": len(errors),
+            "mean": float(errors.mean()),
+            "p90": float(np.percentile(errors, 90)),
+            "constant_mean": float(angle_deg(constant, recorded).mean()),
+        }
+    return table
+
+
+def mean_direction(store, episodes) -> np.ndarray:
+    """The unit mean of the episodes' recorded gravity."""
+    mean = np.concatenate([store.episode(e, (GRAVITY_KEY,))[GRAVITY_KEY] for e in episodes]).mean(0)
+    return mean / np.linalg.norm(mean)
+
+
+def plot_gravity(results: list[EpisodeErrors], gravity: dict, path: Path, caption: str = ""):
+    """The camera's roll as recorded and as the head reads it, for the example episodes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = _examples(results)
+    fig, axes = plt.subplots(1, len(shown), figsize=(4 * len(shown), 3), squeeze=False)
+    for ax, r in zip(axes[0], shown, strict=True):
+        predicted, recorded = gravity[r.episode]
+        ax.plot(image_roll_deg(recorded), color="black", label="recorded")
+        ax.plot(image_roll_deg(predicted), color="navy", label="read from the frame")
+        ax.set_title(f"episode {r.episode}: {r.scenario}, {r.object}", fontsize=9)
+        ax.set_xlabel("step")
+    axes[0, 0].set_ylabel("camera roll (deg)")
+    axes[0, 0].legend(fontsize=7)
+    fig.tight_layout()
+    caption_figure(fig, caption)
+    fig.savefig(path, dpi=150)
+    plt.close(fig)
 
 
 def error_table(results: list[EpisodeErrors]) -> list[dict]:
@@ -196,18 +275,23 @@ def plot_per_horizon(rows: list[dict], path: Path, caption: str = "") -> None:
     plt.close(fig)
 
 
+def _examples(results: list[EpisodeErrors]) -> list[EpisodeErrors]:
+    """One episode per scenario first, then the next ones, up to EXAMPLE_EPISODES."""
+    scenarios = [r.scenario for r in results]
+    firsts = [scenarios.index(s) for s in SCENARIOS if s in scenarios]
+    order = firsts + [i for i in range(len(results)) if i not in firsts]
+    return [results[i] for i in order[:EXAMPLE_EPISODES]]
+
+
 def plot_examples(results: list[EpisodeErrors], path: Path, caption: str = "") -> None:
-    """Recorded references and the first executed prediction (h = 0): one episode per scenario
-    first, then the next ones, up to EXAMPLE_EPISODES."""
+    """Recorded references and the first executed prediction (h = 0), for the example
+    episodes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    scenarios = [r.scenario for r in results]
-    firsts = [scenarios.index(s) for s in SCENARIOS if s in scenarios]
-    order = firsts + [i for i in range(len(results)) if i not in firsts]
-    shown = [results[i] for i in order[:EXAMPLE_EPISODES]]
+    shown = _examples(results)
     fig, axes = plt.subplots(
         len(DOFS), len(shown), figsize=(4 * len(shown), 6), squeeze=False, sharex="col"
     )
@@ -294,8 +378,15 @@ def validate(
         "baseline_action": dict(zip([d.name for d in DOFS], baseline.tolist(), strict=True)),
         "rows": rows,
     }
-    (out / "errors.json").write_text(json.dumps(report, indent=2))
     caption = f"{policy_label(str(checkpoint))}; {machine_label()}"
+    if policy.gravity_head is not None and GRAVITY_KEY in store.optional_keys:
+        gravity = {
+            r.episode: predict_gravity(policy, store, r.episode, dev, batch_size) for r in results
+        }
+        constant = mean_direction(store, train_episodes or chosen)
+        report["gravity_error_deg"] = gravity_table(results, gravity, constant)
+        plot_gravity(results, gravity, out / "camera_gravity.png", caption)
+    (out / "errors.json").write_text(json.dumps(report, indent=2))
     plot_error_distributions(results, out / "error_distributions", caption)
     plot_per_horizon(rows, out / "error_per_horizon.png", caption)
     plot_examples(results, out / "predicted_vs_recorded.png", caption)
@@ -313,4 +404,10 @@ def format_summary(report: dict) -> str:
                 f"{r['dof']:<10} {r['n']:>7} {r['mean']:>7.3f} {r['median']:>7.3f} "
                 f"{r['p90']:>7.3f} {r['max']:>7.3f} {r['baseline_mean']:>9.3f}"
             )
+    if "gravity_error_deg" in report:
+        g = report["gravity_error_deg"]["all"]
+        lines.append(
+            f"camera gravity read from the frames: mean {g['mean']:.1f} deg, p90 {g['p90']:.1f} "
+            f"deg over {g['frames']} frames (one constant direction: {g['constant_mean']:.1f} deg)"
+        )
     return "\n".join(lines)

@@ -9,6 +9,7 @@ from dataclasses import replace
 
 import pytest
 
+from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.errors import HannesError
 from hannes_imitation.pipeline import Plan, check_objects_files, run_pipeline, summary_table
@@ -103,6 +104,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         random_bottles=1,
         training_objects_file=str(extra),
         training_object_demos=2,
+        overrides=(*TINY.overrides, "gravity_loss_weight=1.0"),  # the join keeps the gravity
     )
     run_pipeline(plan, out)
     paper, shapes = DatasetStore(out / "dataset.zarr"), DatasetStore(out / "shapes.zarr")
@@ -115,6 +117,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
     assert [label["object"] for label in objects.labels] == ["extra_soap"] * objects.n_episodes
     assert objects.n_episodes >= 1
     assert training.n_episodes == paper.n_episodes + shapes.n_episodes + objects.n_episodes
+    assert training.optional_keys == (GRAVITY_KEY,)
     assert [label["object"] for label in training.labels[: paper.n_episodes]] == ["013_apple"] * 3
     assert json.loads((out / "run" / "run.json").read_text())["dataset"].endswith("training.zarr")
     trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
@@ -126,6 +129,8 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         "objects of `extra.json` x 2 per scenario, so the policy rows are not the paper's design"
         in text
     )
+    assert "reads gravity's direction in the camera frame from single frames" in text
+    assert (tmp_path / "docs" / "images" / "results_camera_gravity.png").exists()
     *shapes_drawn, container, bottle = json.loads((out / "random_objects.json").read_text())
     assert all("print" in shape and stands_tall(shape) for shape in shapes_drawn)
     assert container["description"] == "random open container" and not stands_tall(container)

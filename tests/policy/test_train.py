@@ -29,6 +29,7 @@ from hannes_imitation.train import (
     make_accelerator,
     train,
 )
+from hannes_imitation.validate import format_summary, validate
 
 from helpers.tiny_store import write_tiny_store
 
@@ -230,6 +231,14 @@ def test_the_gravity_target_is_learned_and_needs_a_store_that_records_it(store, 
     assert errors[-1] < 0.6 * errors[0] and errors[-1] < 27, errors
     policy = load_policy(tmp_path / "run" / BEST)
     assert policy.gravity_head is not None  # saved and loaded; inference does not use it
+    report = validate(tmp_path / "run" / LAST, recorded, tmp_path / "validate", episodes="all")
+    table = report["gravity_error_deg"]
+    # every frame, also the last ones no training window observes (the brightest, most rolled)
+    assert table["all"]["frames"] == 5 * 14
+    assert table["all"]["mean"] < table["all"]["constant_mean"]
+    assert {"scenario/table", "object/obj4"} <= set(table)
+    assert (tmp_path / "validate" / "camera_gravity.png").is_file()
+    assert "camera gravity read from the frames" in format_summary(report)
     runner = DiffusionPolicyRunner(inference_model(policy, "exact"))
     assert runner.obs_stride == config.obs_stride
     paper = replace(config, gravity_loss_weight=0.0, epochs=1)
