@@ -153,7 +153,15 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             shutil.rmtree(run)  # stopped before its first epoch was saved: nothing to resume
         train(None if resume else training_store, run, None if resume else config, resume=resume)
 
+    # The policy's own evaluations first, then the baselines': a run stopped among the long
+    # baseline evaluations already has every row of the policy.
     evaluations = {}
+    on_user_objects = set()  # the evaluations of the objects of `plan.objects_file`
+    user_objects = ()
+    if plan.objects_file:
+        from .sim.objects import load_objects_file
+
+        user_objects = tuple(load_objects_file(plan.objects_file))
     if plan.policy:
         stages.run("train", out / "run" / "trained.json", lambda: _mark(train_or_resume, run))
         stages.run(
@@ -163,26 +171,27 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
         )
         evaluations["policy_seen"] = (str(checkpoint), plan.objects, plan.seen_trials)
         evaluations["policy_unseen"] = (str(checkpoint), plan.unseen, plan.trials)
+        if user_objects:
+            evaluations["policy_user"] = (str(checkpoint), user_objects, plan.trials)
+            on_user_objects.add("policy_user")
     for baseline in ("expert", "naive", "wrong-wrist"):
         name = baseline.replace("-", "_")
         evaluations[f"{name}_seen"] = (baseline, plan.objects, plan.baseline_trials)
         evaluations[f"{name}_unseen"] = (baseline, plan.unseen, plan.baseline_trials)
+    segmenter = out / "segmenter"  # trained just before the visual servo's evaluation
     if plan.visual_servo and plan.unseen:
-        segmenter = out / "segmenter"
-        stages.run("segmenter", segmenter / "done.json", lambda: _train_segmenter(segmenter, plan))
         evaluations["visual_servo_unseen"] = (f"visual-servo:{segmenter}", plan.unseen, plan.trials)
-    on_user_objects = set()  # the evaluations of the objects of `plan.objects_file`
-    if plan.objects_file:
-        from .sim.objects import load_objects_file
-
-        user_objects = tuple(load_objects_file(plan.objects_file))
-        for policy in ((str(checkpoint),) if plan.policy else ()) + ("expert", "naive"):
-            name = "policy_user" if policy == str(checkpoint) else f"{policy}_user"
-            evaluations[name] = (policy, user_objects, plan.trials)
-            on_user_objects.add(name)
+    if user_objects:
+        for baseline in ("expert", "naive"):
+            evaluations[f"{baseline}_user"] = (baseline, user_objects, plan.trials)
+            on_user_objects.add(f"{baseline}_user")
     for name, (policy, objects, trials) in evaluations.items():
         if not objects:
             continue
+        if policy.startswith("visual-servo:"):
+            stages.run(
+                "segmenter", segmenter / "done.json", lambda: _train_segmenter(segmenter, plan)
+            )
         stages.run(
             f"eval {name}",
             out / name / "results.json",
