@@ -19,7 +19,13 @@ from .extras import require_extra
 from .pipeline import Plan, check_objects_files, machine, run_demo, run_pipeline
 from .policy.config import PRESETS, PolicyConfig, preset
 from .results_doc import write_results
-from .sim.commands import add_perturb_args, add_tall_share_arg, check_tall_share
+from .sim.commands import (
+    add_perturb_args,
+    add_plain_share_arg,
+    add_tall_share_arg,
+    check_plain_share,
+    check_tall_share,
+)
 from .tasks import parse_scenarios
 from .train import train
 from .validate import format_summary, validate
@@ -168,6 +174,7 @@ def _cmd_reproduce(args) -> int:
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,
+        plain_share=args.plain_share,
         tall_share=args.tall_share,
         open_containers=args.open_containers,
         random_bottles=args.random_bottles,
@@ -189,6 +196,7 @@ def _cmd_reproduce(args) -> int:
     if plan.shape_demos < 1:
         raise HannesError("--shape-demos must be at least 1")
     check_tall_share(plan.tall_share)
+    check_plain_share(plan.plain_share, plan.printed_shapes, "--printed-shapes")
     if plan.training_object_demos < 1:
         raise HannesError("--training-object-demos must be at least 1")
     check_objects_files(plan)  # a bad file is refused now, not after an hour of collection
@@ -228,6 +236,7 @@ def register_pipeline(commands: argparse._SubParsersAction) -> None:
     reproduce.add_argument(
         "--printed-shapes", action="store_true", help="the random shapes wrapped in random prints"
     )
+    add_plain_share_arg(reproduce)
     add_tall_share_arg(reproduce)
     reproduce.add_argument(
         "--open-containers",

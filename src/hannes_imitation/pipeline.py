@@ -48,6 +48,7 @@ class Plan:
     random_shapes: int = 0
     shape_demos: int = 1
     printed_shapes: bool = False  # wrapped in random prints, as the YCB objects are
+    plain_share: float = 0.0  # ... but this share of them left plain, as the user objects are
     tall_share: float | None = None  # of the shapes taken from the side (None: their own mix)
     open_containers: int = 0  # random open cups of many sizes, joined with the shapes
     random_bottles: int = 0  # random bottles (neck and cap; most stand tall), with the shapes
@@ -253,6 +254,7 @@ def _training_store(plan: Plan, stages: Stages, store: Path) -> Path:
                     plan.seed,
                     shapes_file,
                     printed=plan.printed_shapes,
+                    plain_share=plan.plain_share,
                     tall_share=plan.tall_share,
                     containers=plan.open_containers,
                     bottles=plan.random_bottles,

@@ -378,8 +378,10 @@ def _design(plan: dict) -> str:
     if plan.get("random_bottles"):
         drawn.append(f"{plan['random_bottles']} bottles")
     if drawn:
+        plain = plan.get("plain_share")
+        left_plain = f", {round(100 * plain)} % of the printed ones left plain," if plain else ""
         joined.append(
-            f"{_listed(drawn)} x {plan.get('shape_demos', 1)} per scenario "
+            f"{_listed(drawn)}{left_plain} x {plan.get('shape_demos', 1)} per scenario "
             f"(`sim/random_objects.py`, seed {plan.get('seed', 0)})"
         )
     if plan.get("training_objects_file"):

@@ -99,6 +99,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         perturb_hand=0.0,
         random_shapes=2,
         printed_shapes=True,
+        plain_share=0.5,
         tall_share=1.0,
         open_containers=1,
         random_bottles=1,
@@ -125,16 +126,19 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
     text = write_results(out, tmp_path / "docs" / "results.md", "test machine").read_text()
     assert (
         "2 random printed shapes (100 % of them taken from the side), 1 open containers of "
-        "many sizes and 1 bottles x 1 per scenario (`sim/random_objects.py`, seed 0) and the "
+        "many sizes and 1 bottles, 50 % of the printed ones left plain, x 1 per scenario "
+        "(`sim/random_objects.py`, seed 0) and the "
         "objects of `extra.json` x 2 per scenario, so the policy rows are not the paper's design"
         in text
     )
     assert "reads gravity's direction in the camera frame from single frames" in text
     assert (tmp_path / "docs" / "images" / "results_camera_gravity.png").exists()
-    *shapes_drawn, container, bottle = json.loads((out / "random_objects.json").read_text())
-    assert all("print" in shape and stands_tall(shape) for shape in shapes_drawn)
+    written = json.loads((out / "random_objects.json").read_text())
+    *shapes_drawn, container, bottle = written
+    assert all(stands_tall(shape) for shape in shapes_drawn)
     assert container["description"] == "random open container" and not stands_tall(container)
-    assert bottle["description"] == "random bottle" and "print" in bottle
+    assert bottle["description"] == "random bottle"
+    assert sum("print" in obj for obj in written) == 2  # half of the four left plain
 
 
 def test_training_objects_that_an_evaluation_scores_are_refused_before_any_work(tmp_path):

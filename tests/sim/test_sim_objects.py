@@ -589,6 +589,33 @@ def test_printed_random_objects_keep_the_plain_shapes_and_round_trip(tmp_path):
     assert {cup.print_look.style for cup in (cup_a, cup_b, cup_c)} == {"plastic"}  # as the cups
 
 
+def test_a_plain_share_takes_the_print_off_that_many_objects_and_changes_nothing_else(
+    tmp_path, capsys
+):
+    from hannes_imitation.cli import main
+    from hannes_imitation.sim.random_objects import write_random_objects
+
+    kinds = dict(printed=True, containers=4, bottles=6)
+    printed = json.loads(write_random_objects(10, 5, tmp_path / "a.json", **kinds).read_text())
+    mixed = write_random_objects(10, 5, tmp_path / "b.json", plain_share=0.3, **kinds)
+    mixed = json.loads(mixed.read_text())
+    left_plain = [m for m in mixed if "print" not in m]
+    assert len(left_plain) == 6  # 30 % of 20
+    assert {m["name"].split("_")[0] for m in left_plain} > {"random"}  # from every kind
+    for before, after in zip(printed, mixed, strict=True):
+        assert after == before or after == {k: v for k, v in before.items() if k != "print"}
+    again = json.loads(
+        write_random_objects(10, 5, tmp_path / "c.json", plain_share=0.3, **kinds).read_text()
+    )
+    assert again == mixed
+    out = tmp_path / "bad.json"
+    for args in (["--plain-share", "0.5"], ["--printed", "--plain-share", "2"]):
+        assert main(["sim", "random-objects", *args, "--out", str(out)]) == 2
+        assert "--plain-share" in capsys.readouterr().err and not out.exists()
+    assert main(["reproduce", "--plain-share", "0.5", "--out", str(tmp_path / "run")]) == 2
+    assert "--printed-shapes" in capsys.readouterr().err and not (tmp_path / "run").exists()
+
+
 def test_a_printed_user_object_renders_its_print_and_collides_as_its_primitives(tmp_path):
     entry = {**GOOD, "primitives": [{"type": "box", "size": [0.03, 0.02, 0.05]}]}
     entry["print"] = {"style": "label", "accent": [0.1, 0.3, 0.9], "title": "SOUP"}

@@ -62,11 +62,13 @@ def _cmd_random_objects(args) -> int:
             f"object, got {', '.join(map(str, counts))}"
         )
     check_tall_share(args.tall_share)
+    check_plain_share(args.plain_share, args.printed, "--printed")
     out = write_random_objects(
         args.count,
         args.seed,
         args.out,
         printed=args.printed,
+        plain_share=args.plain_share,
         tall_share=args.tall_share,
         containers=args.containers,
         bottles=args.bottles,
@@ -92,6 +94,25 @@ def add_tall_share_arg(parser: argparse.ArgumentParser) -> None:
 def check_tall_share(share: float | None) -> None:
     if share is not None and not 0.0 <= share <= 1.0:
         raise HannesError(f"--tall-share must be between 0 and 1, got {share}")
+
+
+def add_plain_share_arg(parser: argparse.ArgumentParser) -> None:
+    """The share of printed random objects left in a plain colour, where they are drawn."""
+    parser.add_argument(
+        "--plain-share",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share (0-1) of the printed random objects left in their plain colour, as most "
+        "household plastics are (default 0)",
+    )
+
+
+def check_plain_share(share: float, printed: bool, printed_flag: str) -> None:
+    if not 0.0 <= share <= 1.0:
+        raise HannesError(f"--plain-share must be between 0 and 1, got {share}")
+    if share and not printed:
+        raise HannesError(f"--plain-share leaves printed objects plain: it needs {printed_flag}")
 
 
 def add_perturb_args(parser: argparse.ArgumentParser) -> None:
@@ -175,6 +196,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     shapes.add_argument(
         "--printed", action="store_true", help="wrap each shape in a random print (label, text)"
     )
+    add_plain_share_arg(shapes)
     add_tall_share_arg(shapes)
     shapes.add_argument(
         "--containers",

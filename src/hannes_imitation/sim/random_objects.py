@@ -285,21 +285,37 @@ def random_objects(
     return objects
 
 
+def leave_plain(objects: list[dict], share: float, seed: int) -> list[dict]:
+    """Take the print off `share` of the printed objects (rounded; chosen from a stream of
+    their own), so that they show their plain colour as most household plastics do, while every
+    other draw stays as it was."""
+    printed = [i for i, obj in enumerate(objects) if "print" in obj]
+    chosen = np.random.default_rng([seed, 3]).permutation(len(printed))[
+        : round(share * len(printed))
+    ]
+    for i in chosen:
+        del objects[printed[i]]["print"]
+    return objects
+
+
 def write_random_objects(
     count: int,
     seed: int,
     out: str | Path,
     *,
     printed: bool = False,
+    plain_share: float = 0.0,
     tall_share: float | None = None,
     containers: int = 0,
     bottles: int = 0,
 ) -> Path:
     """Write `count` random objects, then `containers` open containers and `bottles` bottles to
-    `out` (atomically) and return its path; `printed` wraps them all in prints."""
+    `out` (atomically) and return its path; `printed` wraps them all in prints, and then
+    `plain_share` of them are left plain (`leave_plain`)."""
     out = Path(out)
     objects = random_objects(count, seed, printed, tall_share)
     objects += random_containers(containers, seed, printed)
     objects += random_bottles(bottles, seed, printed)
+    leave_plain(objects, plain_share, seed)
     write_text_atomically(out, json.dumps(objects, indent=2) + "\n")
     return out
