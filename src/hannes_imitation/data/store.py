@@ -170,6 +170,17 @@ def _validate_episode(episode: Mapping[str, np.ndarray], label: dict) -> dict[st
     return out
 
 
+def _create_lowdim(data: zarr.Group, key: str, width: int) -> None:
+    """An empty (0, width) float32 array of per-step values, appended to episode by episode."""
+    data.create_array(
+        key,
+        shape=(0, width),
+        chunks=(LOWDIM_CHUNK_STEPS, width),
+        dtype="float32",
+        compressors=COMPRESSOR,
+    )
+
+
 class StoreWriter:
     """Appends episodes to a store of this project's schema, one atomic commit per episode.
 
@@ -224,13 +235,7 @@ class StoreWriter:
                 compressors=COMPRESSOR,
             )
             for key in DATA_KEYS[1:]:
-                data.create_array(
-                    key,
-                    shape=(0, 1),
-                    chunks=(LOWDIM_CHUNK_STEPS, 1),
-                    dtype="float32",
-                    compressors=COMPRESSOR,
-                )
+                _create_lowdim(data, key, 1)
             meta.create_array(
                 EPISODE_ENDS,
                 shape=(0,),
@@ -281,13 +286,7 @@ class StoreWriter:
             if given and not held:
                 if self.n_episodes:
                     raise HannesError(f"this episode has {key} and the store's episodes have not")
-                data.create_array(
-                    key,
-                    shape=(0, 3),
-                    chunks=(LOWDIM_CHUNK_STEPS, 3),
-                    dtype="float32",
-                    compressors=COMPRESSOR,
-                )
+                _create_lowdim(data, key, 3)
 
     def append(self, episode: Mapping[str, np.ndarray], label: dict) -> int:
         """Append one episode; returns its index. Either all of it is committed or none."""
