@@ -154,8 +154,9 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             shutil.rmtree(run)  # stopped before its first epoch was saved: nothing to resume
         train(None if resume else training_store, run, None if resume else config, resume=resume)
 
-    # The policy's own evaluations first, then the baselines': a run stopped among the long
-    # baseline evaluations already has every row of the policy.
+    # The policy's own evaluations first, then the baselines', the naive one first: a run
+    # stopped among the long baseline evaluations already has every row of the policy and the
+    # baseline that does nothing clever beside it.
     evaluations = {}
     on_user_objects = set()  # the evaluations of the objects of `plan.objects_file`
     user_objects = ()
@@ -175,17 +176,16 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
         if user_objects:
             evaluations["policy_user"] = (str(checkpoint), user_objects, plan.trials)
             on_user_objects.add("policy_user")
-    for baseline in ("expert", "naive", "wrong-wrist"):
+    for baseline in ("naive", "expert", "wrong-wrist"):
         name = baseline.replace("-", "_")
         evaluations[f"{name}_seen"] = (baseline, plan.objects, plan.baseline_trials)
         evaluations[f"{name}_unseen"] = (baseline, plan.unseen, plan.baseline_trials)
+        if user_objects and baseline != "wrong-wrist":
+            evaluations[f"{name}_user"] = (baseline, user_objects, plan.trials)
+            on_user_objects.add(f"{name}_user")
     segmenter = out / "segmenter"  # trained just before the visual servo's evaluation
     if plan.visual_servo and plan.unseen:
         evaluations["visual_servo_unseen"] = (f"visual-servo:{segmenter}", plan.unseen, plan.trials)
-    if user_objects:
-        for baseline in ("expert", "naive"):
-            evaluations[f"{baseline}_user"] = (baseline, user_objects, plan.trials)
-            on_user_objects.add(f"{baseline}_user")
     for name, (policy, objects, trials) in evaluations.items():
         if not objects:
             continue
