@@ -45,12 +45,20 @@ def _span() -> np.ndarray:
 
 
 def select_episodes(spec: str, checkpoint, store, identities) -> tuple[list[int], list[int]]:
-    """(episodes to validate, training episodes of the run or [] when unknown)."""
+    """(episodes to validate, training episodes of the run or [] when unknown or when the store
+    is not the run's)."""
     from .data.windows import EpisodeSplit
     from .policy.checkpoint import checkpoint_folder
 
     split_path = checkpoint_folder(checkpoint).parent.parent / SPLIT_FILE
-    split = EpisodeSplit.load(split_path, identities) if split_path.is_file() else None
+    split = None
+    if split_path.is_file():
+        try:
+            split = EpisodeSplit.load(split_path, identities)
+        except HannesError:
+            if spec == "val":
+                raise
+            # another store than the run's (new objects, say): its episodes are all held out
     train = list(split.train) if split else []
     if spec == "val":
         if split is None:

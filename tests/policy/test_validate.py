@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from hannes_imitation.cli import main
+from hannes_imitation.errors import HannesError
 from hannes_imitation.policy.checkpoint import META_FILE
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.train import BEST, train
@@ -60,6 +61,16 @@ def test_validate_is_reproducible_and_defaults_to_the_held_out_episodes(trained,
     split = json.loads((checkpoint.parent.parent / "split.json").read_text())
     assert a["episodes"] == [entry["index"] for entry in split["val"]]
     assert np.isfinite([r["baseline_mean"] for r in a["rows"]]).all()
+
+
+def test_all_episodes_of_another_store_are_validated_and_val_needs_the_runs(trained, tmp_path):
+    """New objects' demonstrations are scored whole; only --episodes val needs the run's store."""
+    _, checkpoint = trained
+    other = write_tiny_store(tmp_path / "other.zarr", n_episodes=2, length=12, order=[7, 8])
+    report = validate(checkpoint, other, tmp_path / "other", episodes="all")
+    assert report["episodes"] == [0, 1] and not report["dataset_matches_checkpoint"]
+    with pytest.raises(HannesError, match="not the dataset this run was trained on"):
+        validate(checkpoint, other, tmp_path / "val")
 
 
 def test_cli_validate_and_its_errors(trained, tmp_path, capsys):
