@@ -42,6 +42,11 @@ EPISODE_ENDS_CHUNK = 1024
 LOCK_NAME = ".writer.lock"
 
 
+def _optional_keys(data: zarr.Group) -> tuple[str, ...]:
+    """The optional arrays (`schema.OPTIONAL_KEYS`) a store's data group holds."""
+    return tuple(k for k in OPTIONAL_KEYS if k in data)
+
+
 class DatasetStore:
     """A dataset store opened read-only and validated; low-dim arrays are read as float32."""
 
@@ -58,7 +63,7 @@ class DatasetStore:
         self._data = self._group[DATA_GROUP]
         self._lowdim: dict[str, np.ndarray] = {}
         #: the optional arrays (`schema.OPTIONAL_KEYS`) this store holds, for every episode
-        self.optional_keys: tuple[str, ...] = tuple(k for k in OPTIONAL_KEYS if k in self._data)
+        self.optional_keys: tuple[str, ...] = _optional_keys(self._data)
 
     @property
     def n_episodes(self) -> int:
@@ -272,8 +277,7 @@ class StoreWriter:
 
     def _keys(self) -> tuple[str, ...]:
         """The arrays this store holds: the schema's, and the optional ones it was given."""
-        data = self._group[DATA_GROUP]
-        return DATA_KEYS + tuple(k for k in OPTIONAL_KEYS if k in data)
+        return DATA_KEYS + _optional_keys(self._group[DATA_GROUP])
 
     def _match_optional(self, arrays: Mapping[str, np.ndarray]) -> None:
         """An optional array is held for every episode or for none: the first episode decides,

@@ -180,9 +180,8 @@ class GraspSim:
         for _ in range(START_TRIES):
             wrist = _initial_wrist(self.plan, rng)
             self._set_pose(scratch, np.zeros(3), wrist)
-            camera = self.model.cam("palm_camera").id
-            offset = scratch.cam_xpos[camera].copy()
-            direction = -scratch.cam_xmat[camera].reshape(3, 3)[:, 2]  # cameras look along -z
+            offset = scratch.cam_xpos[self._camera].copy()
+            direction = -scratch.cam_xmat[self._camera].reshape(3, 3)[:, 2]  # cameras look along -z
             start = start_in_view(self._object_centre(), offset, direction, rng)
             if start[2] >= pre[2] and not any(
                 self._touches(scratch, start + (pre - start) * s, wrist) for s in (0.0, 0.25, 0.5)
@@ -402,8 +401,7 @@ class GraspSim:
             return Observation(self.time, None, encoders)
         size = (CAMERA.raw_width, CAMERA.raw_height) if self.raw_frames else POLICY_RENDER_SIZE
         clean = self.render("palm_camera", *size)
-        camera = self.model.cam("palm_camera").id
-        distance = view_distance(self.model, self.data, camera, self._palm)
+        distance = view_distance(self.model, self.data, self._camera, self._palm)
         frame = self.camera_effects.apply(clean, distance, self.time)
         raw = np.ascontiguousarray(frame[::-1, ::-1, ::-1])  # upside down, BGR: as real
         return Observation(

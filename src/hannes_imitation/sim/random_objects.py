@@ -285,7 +285,7 @@ def random_objects(
     return objects
 
 
-def leave_plain(objects: list[dict], share: float, seed: int) -> list[dict]:
+def leave_plain(objects: list[dict], share: float, seed: int) -> None:
     """Take the print off `share` of the printed objects (rounded; chosen from a stream of
     their own), so that they show their plain colour as most household plastics do, while every
     other draw stays as it was."""
@@ -295,7 +295,6 @@ def leave_plain(objects: list[dict], share: float, seed: int) -> list[dict]:
     ]
     for i in chosen:
         del objects[printed[i]]["print"]
-    return objects
 
 
 def write_random_objects(
