@@ -28,7 +28,8 @@ from hannes_imitation.data.schema import GRAVITY_KEY, IMAGE_KEY
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.data.windows import episode_identities
 from hannes_imitation.policy.checkpoint import load_policy
-from hannes_imitation.validate import angle_deg, select_episodes
+from hannes_imitation.provenance import machine_label, policy_label
+from hannes_imitation.validate import angle_deg, image_roll_deg, select_episodes
 
 RIDGE = 1e-3  # per frame, on standardised features: keeps 512 unknowns stable on ~10^4 frames
 
@@ -79,6 +80,44 @@ def rows(name: str, probe: RidgeProbe, constant, features, gravity, scenarios) -
     return out
 
 
+def first_per_scenario(store, episodes) -> list[int]:
+    """The first of `episodes` in each scenario, in scenario order."""
+    first = {}
+    for e in episodes:
+        first.setdefault(store.scenarios[e], e)
+    return [first[s] for s in sorted(first)]
+
+
+def plot_rolls(policy, probe: RidgeProbe, groups: list[tuple], path: Path, caption: str) -> None:
+    """The camera's roll in the picture, recorded and as the probe reads it frame by frame,
+    for one episode per scenario of each (name, store, episodes) group."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    chosen = [(n, store, e) for n, store, eps in groups for e in first_per_scenario(store, eps)]
+    columns = 3
+    lines = -(-len(chosen) // columns)
+    fig, axes = plt.subplots(lines, columns, figsize=(4 * columns, 2.8 * lines), squeeze=False)
+    for ax in axes.flat[len(chosen) :]:
+        ax.axis("off")
+    for ax, (name, store, e) in zip(axes.flat, chosen, strict=False):
+        features, gravity, _ = encode(policy, store, [e], 1)
+        ax.plot(image_roll_deg(gravity), color="black", label="recorded")
+        ax.plot(image_roll_deg(probe(features)), color="navy", label="probe")
+        label = store.labels[e].get("object", "?")
+        ax.set_title(f"{name}: {store.scenarios[e]}, {label}", fontsize=9)
+        ax.set_xlabel("step")
+    axes[0, 0].set_ylabel("camera roll (deg)")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(caption, fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, required=True)
@@ -86,6 +125,7 @@ def main() -> None:
     parser.add_argument("others", nargs="*", help="NAME=STORE: more stores to score, whole")
     parser.add_argument("--every", type=int, default=8, help="encode every N-th frame")
     parser.add_argument("--table", type=Path, help="also write the table here (Markdown)")
+    parser.add_argument("--figure", type=Path, help="draw example rolls here (PNG)")
     args = parser.parse_args()
 
     policy = load_policy(args.checkpoint, "cpu")
@@ -104,10 +144,15 @@ def main() -> None:
         *rows("training (fitted)", probe, constant, *fitted),
         *rows("held out", probe, constant, *encode(policy, store, val, args.every)),
     ]
+    groups = [("held out", store, val)]
     for other in args.others:
         name, _, path = other.partition("=")
         extra = DatasetStore(path)
-        lines += rows(name, probe, constant, *encode(policy, extra, range(extra.n_episodes), 1))
+        groups.append((name, extra, range(extra.n_episodes)))
+        lines += rows(name, probe, constant, *encode(policy, extra, groups[-1][2], 1))
+    if args.figure:
+        caption = f"linear probe on {policy_label(str(args.checkpoint))}; {machine_label()}"
+        plot_rolls(policy, probe, groups, args.figure, caption)
     text = "\n".join(lines) + "\n"
     if args.table:
         args.table.write_text(text)
