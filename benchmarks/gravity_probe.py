@@ -21,7 +21,6 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from hannes_imitation.data.schema import GRAVITY_KEY, IMAGE_KEY
@@ -29,7 +28,12 @@ from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.data.windows import episode_identities
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.provenance import machine_label, policy_label
-from hannes_imitation.validate import angle_deg, image_roll_deg, select_episodes
+from hannes_imitation.validate import (
+    angle_deg,
+    encode_each_frame,
+    image_roll_deg,
+    select_episodes,
+)
 
 RIDGE = 1e-3  # per frame, on standardised features: keeps 512 unknowns stable on ~10^4 frames
 
@@ -40,11 +44,8 @@ def encode(policy, store, episodes, every: int, batch: int = 512) -> tuple[np.nd
     features, gravity, scenarios = [], [], []
     for e in tqdm(episodes, desc="encode", unit="episode"):
         data = store.episode(e, (IMAGE_KEY, GRAVITY_KEY))
-        images = torch.from_numpy(data[IMAGE_KEY][::every]).permute(0, 3, 1, 2)
-        with torch.no_grad():
-            for lo in range(0, len(images), batch):
-                frames = images[lo : lo + batch, None]
-                features.append(policy.frame_features(frames)[:, 0].float().numpy())
+        images = data[IMAGE_KEY][::every]
+        features.append(encode_each_frame(policy, images, "cpu", batch).float().numpy())
         gravity.append(data[GRAVITY_KEY][::every])
         scenarios += [store.scenarios[e]] * len(images)
     return np.concatenate(features), np.concatenate(gravity), np.array(scenarios)
@@ -57,8 +58,8 @@ class RidgeProbe:
         self.mean, self.scale = features.mean(0), features.std(0) + 1e-6
         x = (features - self.mean) / self.scale
         gram = x.T @ x + RIDGE * len(x) * np.eye(x.shape[1])
-        self.weights = np.linalg.solve(gram, x.T @ (target - target.mean(0)))
         self.bias = target.mean(0)
+        self.weights = np.linalg.solve(gram, x.T @ (target - self.bias))
 
     def __call__(self, features: np.ndarray) -> np.ndarray:
         predicted = ((features - self.mean) / self.scale) @ self.weights + self.bias

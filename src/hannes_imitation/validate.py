@@ -109,20 +109,30 @@ def predict_episode(policy, store, episode: int, generator, device, batch_size: 
     return newest, predicted, recorded
 
 
+def encode_each_frame(policy, images: np.ndarray, device, batch_size: int):
+    """(T, 512) features of (T, H, W, 3) uint8 frames, each encoded on its own (no frame
+    history): what a per-frame gravity head or probe reads."""
+    import torch
+
+    frames = torch.from_numpy(images).permute(0, 3, 1, 2)
+    features = []
+    with torch.no_grad():
+        for lo in range(0, len(frames), batch_size):
+            batch = frames[lo : lo + batch_size, None].to(device)
+            features.append(policy.frame_features(batch)[:, 0])
+    return torch.cat(features)
+
+
 def predict_gravity(policy, store, episode: int, device, batch_size: int):
     """The auxiliary head's gravity direction for every frame of an episode, and the recorded
     one: two (T, 3) arrays in the camera frame."""
     import torch
 
-    images = torch.from_numpy(store.episode(episode, (IMAGE_KEY,))[IMAGE_KEY]).permute(0, 3, 1, 2)
-    predicted = []
+    data = store.episode(episode, (IMAGE_KEY, GRAVITY_KEY))
+    features = encode_each_frame(policy, data[IMAGE_KEY], device, batch_size)
     with torch.no_grad():
-        for lo in range(0, len(images), batch_size):
-            frames = images[lo : lo + batch_size, None].to(device)  # each frame on its own
-            features = policy.frame_features(frames)
-            predicted.append(policy.predicted_gravity(features)[:, 0].cpu().numpy())
-    recorded = store.episode(episode, (GRAVITY_KEY,))[GRAVITY_KEY]
-    return np.concatenate(predicted), recorded
+        predicted = policy.predicted_gravity(features).cpu().numpy()
+    return predicted, data[GRAVITY_KEY]
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
