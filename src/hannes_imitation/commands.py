@@ -152,6 +152,7 @@ def _cmd_eval(args) -> int:
         record=not args.no_record,
         objects_file=args.objects_file,
         inference=args.inference,
+        action_steps=args.action_steps,
     )
     print(Path(args.out, "results.md").read_text())
     return 0 if report["table"]["overall"]["trials"] else 2
@@ -388,5 +389,11 @@ def register_eval(commands: argparse._SubParsersAction) -> None:
     ev.add_argument("--videos", type=int, default=2, help="trials to film (palm + external)")
     ev.add_argument("--no-record", action="store_true", help="skip the trial store")
     add_inference_arg(ev)
+    ev.add_argument(
+        "--action-steps",
+        type=int,
+        default=None,
+        help="a checkpoint's actions executed per chunk (default: its config's, the paper's 4)",
+    )
     ev.add_argument("--out", required=True)
     ev.set_defaults(func=_cmd_eval)

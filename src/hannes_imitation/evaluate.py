@@ -31,6 +31,7 @@ from .control.controller import Controller, ControllerOptions
 from .control.policies import (
     DiffusionPolicyRunner,
     ReplayPolicy,
+    check_action_steps,
     check_inference,
     inference_model,
     resolve_inference,
@@ -70,6 +71,7 @@ class TrialJob:
     threads: int = 1
     objects_file: str | None = None  # user objects, by name, beside the catalogue's
     inference: str = "exact"  # a checkpoint's inference path (control.policies.INFERENCE_MODES)
+    action_steps: int | None = None  # a checkpoint's executed steps per chunk (None: its Ta)
 
 
 @dataclass
@@ -130,7 +132,11 @@ def make_policy(job: TrialJob, sim, trial_seed: int):
             return VisualServoPolicy(GroundTruthSegmenter(sim), None, TrialScorer(sim))
         return load_visual_servo(segmenter or None, sim=sim)
 
-    return DiffusionPolicyRunner(_inference_model(job.policy, job.inference), seed=trial_seed)
+    return DiffusionPolicyRunner(
+        _inference_model(job.policy, job.inference),
+        seed=trial_seed,
+        action_steps=job.action_steps,
+    )
 
 
 def resolve_checkpoint_inference(policy: str, inference: str | None) -> dict | None:
@@ -431,6 +437,8 @@ def write_markdown(report: dict, path: Path) -> None:
                 f" (chosen: fast's accuracy check {chosen['fast_deviation_range_pct']:.2f} % of "
                 "range, fast at 1 % or less)"
             )
+    if report.get("action_steps"):
+        path_note += f", executing {report['action_steps']} actions per chunk"
     lines += [
         "",
         f"Overall: {format_rate(table['overall'])} ({table['overall']['successes']}/"
@@ -510,15 +518,21 @@ def evaluate(
     progress: bool = True,
     objects_file: str | Path | None = None,
     inference: str | None = None,
+    action_steps: int | None = None,
 ) -> dict:
     """Run the design (scenarios x objects x trials); write and return the report. `inference`:
-    a checkpoint's path (fast, exact, eager; None: fast where its accuracy check passes)."""
+    a checkpoint's path (fast, exact, eager; None: fast where its accuracy check passes);
+    `action_steps`: a checkpoint's executed steps per chunk (None: its config's Ta)."""
     if trials < 1:
         raise HannesError("--trials must be at least 1")
     if workers < 1:
         raise HannesError("--workers must be at least 1")
     check_policy_spec(policy)
     chosen = resolve_checkpoint_inference(policy, inference)
+    if action_steps is not None:
+        if chosen is None:
+            raise HannesError("--action-steps applies to a checkpoint's policy only")
+        check_action_steps(_checkpoint_policy(policy).config, action_steps)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     store = out / "trials.zarr"
@@ -539,6 +553,7 @@ def evaluate(
             threads=1 if workers > 1 else 2,
             objects_file=str(objects_file) if objects_file else None,
             inference=chosen["mode"] if chosen else "exact",
+            action_steps=action_steps,
         )
         for s in scenarios
         for o in objects
@@ -571,6 +586,7 @@ def evaluate(
         "seed": seed,
         "latency": latency,
         "inference": chosen,
+        "action_steps": action_steps,
         "table": _cells(outcomes, scenarios, objects),
         "timing": _timing(outcomes),
         "trials": [asdict(o) for o in outcomes],

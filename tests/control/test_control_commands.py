@@ -170,10 +170,30 @@ def test_eval_and_deploy_run_a_checkpoint_end_to_end(checkpoint, tmp_path):
     assert len(trials) == 2 and len(trials[0].arrays["chunk_actions"]) >= 4
 
 
+def test_eval_action_steps_sets_how_often_a_chunk_is_asked_for(checkpoint, tmp_path, capsys):
+    """Executing 1 action per chunk asks for about 4 times the chunks the paper's 4 do; a Ta the
+    chunk cannot hold is refused before any trial runs."""
+    chunks = {}
+    for steps in (1, 4):
+        out = tmp_path / f"steps{steps}"
+        argv = ["eval", "--policy", str(checkpoint), "--scenarios", "shelf"]
+        argv += ["--objects", "013_apple", "--trials", "1", "--videos", "0"]
+        argv += ["--action-steps", str(steps), "--out", str(out)]
+        assert main(argv) == 0
+        assert json.loads((out / "results.json").read_text())["action_steps"] == steps
+        (trial,) = read_trials(out / "trials.zarr")
+        chunks[steps] = len(trial.arrays["chunk_actions"])
+    assert chunks[1] > 3 * chunks[4] > 0
+    argv = ["eval", "--policy", str(checkpoint), "--action-steps", "8", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "--action-steps must be 1..7" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
         (["eval", "--policy", "missing/ckpt", "--objects", "013_apple"], "not a checkpoint"),
+        (["eval", "--policy", "expert", "--action-steps", "2"], "applies to a checkpoint"),
         (["eval", "--policy", "expert", "--latency", "soon"], "--latency"),
         (["eval", "--policy", "expert", "--trials", "0"], "--trials"),
         (["record", "--keys", "nokeys.json"], "--keys"),

@@ -76,6 +76,19 @@ def resolve_inference(policy, requested: str | None) -> tuple[str, float | None]
     return ("fast" if deviation <= FAST_TOLERANCE_PCT else "exact"), deviation
 
 
+def check_action_steps(config, requested: int | None) -> int:
+    """The executed steps per chunk: the config's Ta, or `requested` where it fits the chunk."""
+    if requested is None:
+        return config.action_steps
+    if not 1 <= requested <= config.executable_steps:
+        raise HannesError(
+            f"--action-steps must be 1..{config.executable_steps} for this checkpoint (it "
+            f"predicts {config.horizon} actions from {config.obs_steps} observations), "
+            f"got {requested}"
+        )
+    return requested
+
+
 def inference_model(policy, mode: str, device: str = "cpu"):
     """What predicts on path `mode`: the policy itself (eager) or a `FastPolicy` around it."""
     if mode == "eager":
@@ -93,11 +106,13 @@ class DiffusionPolicyRunner:
     reproducible; exact and eager draw the same noise and give the same chunks. A chunk holds
     the prediction from index To-1 on: Ta actions are executed, the rest cover a late next one.
 
-    `model` is a `DiffusionPolicy` (eager) or a `FastPolicy` around one (`inference_model`)."""
+    `model` is a `DiffusionPolicy` (eager) or a `FastPolicy` around one (`inference_model`).
+    `action_steps` overrides the checkpoint's Ta (`executable_steps` bounds it): how many
+    actions of a chunk run before the next is asked for."""
 
     controls_hand = True
 
-    def __init__(self, model, seed: int = 0):
+    def __init__(self, model, seed: int = 0, action_steps: int | None = None):
         import torch
 
         from ..policy.fast import FeatureCachingPolicy
@@ -109,7 +124,8 @@ class DiffusionPolicyRunner:
         self.device = model.device if self.cached else next(model.parameters()).device
         self.seed = seed
         config = model.config
-        self.obs_steps, self.action_steps = config.obs_steps, config.action_steps
+        self.obs_steps = config.obs_steps
+        self.action_steps = check_action_steps(config, action_steps)
         self.obs_stride = config.obs_stride
         self.start_index = config.executed_slice.start
         self.generator = torch.Generator(device=self.device)

@@ -164,6 +164,11 @@ class PolicyConfig:
         return tuple(self.obs_stride * k for k in range(self.obs_steps - 1, -1, -1))
 
     @property
+    def executable_steps(self) -> int:
+        """Actions a chunk holds from index To-1 on: the most Ta may be at inference."""
+        return self.horizon - self.obs_steps + 1
+
+    @property
     def executed_slice(self) -> slice:
         """Indices of the executed actions within a predicted chunk (To-1 .. To-1+Ta)."""
         return slice(self.obs_steps - 1, self.obs_steps - 1 + self.action_steps)
