@@ -130,3 +130,23 @@ def test_masked_encoder_inputs_leave_every_path_blind_to_the_encoders():
     fast = FastPolicy(policy, mode="exact", denoiser="torch")
     features = fast.encode(images[0]).unsqueeze(0)
     torch.testing.assert_close(fast.condition(features, high), cond_low, atol=1e-4, rtol=1e-4)
+
+
+def test_a_masked_hand_encoder_leaves_every_path_blind_to_the_hand_alone():
+    """`hand_encoder_input=false`: the hand's reading no longer moves the condition, F/E's
+    still does, in eager and in the prepacked path alike."""
+    from hannes_imitation.bench import random_policy
+    from hannes_imitation.policy.fast import FastPolicy
+
+    config = PolicyConfig(image_shape=(32, 32), down_dims=(16, 32), hand_encoder_input=False)
+    policy = random_policy(config)
+    images = torch.randint(0, 256, (1, 2, 3, 96, 128), dtype=torch.uint8)
+    readings = torch.zeros(1, 2, 2) + 3000
+    hand_moved, fe_moved = readings.clone(), readings.clone()
+    hand_moved[..., 0], fe_moved[..., 1] = 27000, 27000
+    cond = policy.global_condition(images, readings)
+    torch.testing.assert_close(policy.global_condition(images, hand_moved), cond)
+    assert not torch.allclose(policy.global_condition(images, fe_moved), cond)
+    fast = FastPolicy(policy, mode="exact", denoiser="torch")
+    features = fast.encode(images[0]).unsqueeze(0)
+    torch.testing.assert_close(fast.condition(features, hand_moved), cond, atol=1e-4, rtol=1e-4)

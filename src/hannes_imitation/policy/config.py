@@ -54,6 +54,9 @@ class PolicyConfig:
     # False: the encoder readings are masked out of the observation (the policy sees images
     # alone), the ablation that tests for causal confusion from the hand's own encoder.
     encoder_inputs: bool = True
+    # False: the hand's encoder alone is masked out (F/E's stays): a chunk cannot anchor its
+    # closure on the hand's own lagging reading (finding 38), so it must read it from the frames.
+    hand_encoder_input: bool = True
     # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
     down_dims: tuple[int, ...] = (32, 64)
     kernel_size: int = 3

@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
-from ..device import DOFS, ENCODED_DOFS
+from ..device import DOFS, ENCODED_DOFS, HAND
 from .augment import ColourJitter
 from .config import PolicyConfig
 from .normalizer import PolicyNormalizer
@@ -76,12 +76,16 @@ class DiffusionPolicy(nn.Module):
         self.sample_scheduler = make_scheduler(config, config.sampler)
 
     def encoder_affine(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(scale, offset) that map encoder ticks to the condition's inputs; zeros when the
-        config masks the encoders out. Every inference path conditions through this."""
+        """(scale, offset) that map encoder ticks to the condition's inputs; zeros where the
+        config masks an encoder out. Every inference path conditions through this."""
         scale, offset = self.normalizer.encoders._scale_offset(like)
+        kept = torch.tensor([self._encoder_observed(d) for d in ENCODED_DOFS]).to(scale)
+        return scale * kept, offset * kept
+
+    def _encoder_observed(self, dof) -> bool:
         if not self.config.encoder_inputs:
-            scale, offset = torch.zeros_like(scale), torch.zeros_like(offset)
-        return scale, offset
+            return False
+        return dof is not HAND or self.config.hand_encoder_input
 
     def global_condition(self, images: torch.Tensor, encoders: torch.Tensor) -> torch.Tensor:
         """Per step: 512 image features then the normalized encoders; steps concatenated."""
