@@ -39,34 +39,32 @@ def load(specs: list[str]) -> list[tuple[int, list[dict]]]:
     return sorted(rows)
 
 
-def table(rows) -> str:
+def tally(rows) -> list[tuple[int, int, Counter]]:
+    """(Ta, trials, how many ended each way) per horizon, each trial sorted once."""
+    return [(steps, len(trials), Counter(outcome(t) for t in trials)) for steps, trials in rows]
+
+
+def table(tallies) -> str:
     lines = [
         "| executed actions per chunk (Ta) | trials | lifted | " + " | ".join(KINDS[1:]) + " |",
         "|---" * (len(KINDS) + 2) + "|",
     ]
-    for steps, trials in rows:
-        counts = Counter(outcome(t) for t in trials)
-        low, high = wilson_interval(counts["lifted"], len(trials))
-        share = 100 * counts["lifted"] / len(trials)
-        lifted = f"{share:.0f} % [{100 * low:.0f}-{100 * high:.0f}]"
+    for steps, n, counts in tallies:
+        low, high = wilson_interval(counts["lifted"], n)
+        lifted = f"{100 * counts['lifted'] / n:.0f} % [{100 * low:.0f}-{100 * high:.0f}]"
         cells = " | ".join(str(counts.get(k, 0)) for k in KINDS[1:])
-        lines.append(f"| {steps} | {len(trials)} | {lifted} ({counts['lifted']}) | {cells} |")
+        lines.append(f"| {steps} | {n} | {lifted} ({counts['lifted']}) | {cells} |")
     return "\n".join(lines) + "\n"
 
 
-def figure(rows, out: Path, title: str) -> None:
+def figure(tallies, out: Path, title: str) -> None:
     fig, (rate, kinds) = plt.subplots(1, 2, figsize=(11, 3.8))
-    steps = [s for s, _ in rows]
-    for s, trials in rows:
-        k = sum(t["success"] for t in trials)
-        low, high = wilson_interval(k, len(trials))
+    steps = [s for s, _, _ in tallies]
+    for s, n, counts in tallies:
+        share = counts["lifted"] / n
+        low, high = wilson_interval(counts["lifted"], n)
         rate.errorbar(
-            s,
-            k / len(trials),
-            [[k / len(trials) - low], [high - k / len(trials)]],
-            fmt="o",
-            color="tab:blue",
-            capsize=3,
+            s, share, [[share - low], [high - share]], fmt="o", color="tab:blue", capsize=3
         )
     rate.set(
         xlabel="executed actions per chunk (Ta)",
@@ -76,7 +74,7 @@ def figure(rows, out: Path, title: str) -> None:
     )
     rate.grid(alpha=0.3)
     for kind in KINDS[1:]:
-        shares = [Counter(outcome(t) for t in trials)[kind] / len(trials) for _, trials in rows]
+        shares = [counts[kind] / n for _, n, counts in tallies]
         if any(shares):
             kinds.plot(steps, shares, marker="o", label=kind)
     kinds.set(xlabel="executed actions per chunk (Ta)", ylabel="share of trials", xticks=steps)
@@ -94,9 +92,9 @@ def main() -> None:
         "Diffusion Policy: executed actions per chunk",
     )
     args = parser.parse_args()
-    rows = load(args.horizons)
-    figure(rows, args.out, args.title)
-    write_report(table(rows), args.table)
+    tallies = tally(load(args.horizons))
+    figure(tallies, args.out, args.title)
+    write_report(table(tallies), args.table)
 
 
 if __name__ == "__main__":
