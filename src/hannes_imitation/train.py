@@ -145,7 +145,7 @@ class _Run:
             episode_windows,
             split_episodes,
         )
-        from .policy.normalizer import fit_normalizer
+        from .policy.normalizer import fit_normalizer, relative_hand_normalizer
 
         self.dir = run_dir
         if resume:
@@ -191,6 +191,10 @@ class _Run:
         self._identities, self._dataset = identities, dataset
         self._init_from = str(Path(init_from).resolve()) if init_from else None
         self.normalizer = fit_normalizer(self.store, self.split.train)
+        if c.relative_hand_action:
+            self.normalizer = relative_hand_normalizer(
+                self.normalizer, self.store, self.windows["train"], c.obs_steps, c.horizon
+            )
 
     def resolve_precision(self, device) -> None:
         """A new run's "auto" precision decided for `device`, before the config is written."""

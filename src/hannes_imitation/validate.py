@@ -18,7 +18,7 @@ import numpy as np
 
 from .data.schema import ACTION_KEYS, ENCODER_KEYS, GRAVITY_KEY, IMAGE_KEY
 from .data.store import DatasetStore
-from .device import DOFS
+from .device import DOFS, HAND
 from .errors import HannesError
 from .provenance import caption_figure, machine_label, policy_label
 from .tasks import SCENARIO_TITLE, SCENARIOS
@@ -355,8 +355,10 @@ def validate(
             np.concatenate(list(store.episode(e, ACTION_KEYS).values()), 1) for e in train_episodes
         ]
         baseline = np.concatenate(recorded).mean(0)
-    else:  # no split known: the middle of the normalizer's range
+    else:  # no split known: the middle of the normalizer's range (of the device's, for offsets)
         baseline = np.add(policy.normalizer.action.low, policy.normalizer.action.high) / 2
+        if policy.config.relative_hand_action:
+            baseline[DOFS.index(HAND)] = (HAND.low + HAND.high) / 2
 
     generator = torch.Generator(dev).manual_seed(seed)
     results = []

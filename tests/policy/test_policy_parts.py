@@ -150,3 +150,57 @@ def test_a_masked_hand_encoder_leaves_every_path_blind_to_the_hand_alone():
     fast = FastPolicy(policy, mode="exact", denoiser="torch")
     features = fast.encode(images[0]).unsqueeze(0)
     torch.testing.assert_close(fast.condition(features, hand_moved), cond, atol=1e-4, rtol=1e-4)
+
+
+def test_relative_hand_range_is_fitted_on_offsets_from_each_windows_newest_reading(tmp_path):
+    from hannes_imitation.data.windows import episode_windows
+    from hannes_imitation.policy.normalizer import relative_hand_normalizer
+
+    store = DatasetStore(write_tiny_store(tmp_path / "s.zarr", n_episodes=3))
+    absolute = fit_normalizer(store, [0, 1, 2])
+    windows = episode_windows(store, [0, 1], obs_steps=2, horizon=8, action_steps=4)
+    relative = relative_hand_normalizer(absolute, store, windows, obs_steps=2, horizon=8)
+    offsets = []
+    for episode, start in windows:
+        e = store.episode(int(episode), ["ref_move_hand", "mes_hand"])
+        rows = np.clip(start + np.arange(8), 0, len(e["mes_hand"]) - 1)  # edges repeated
+        offsets += list(e["ref_move_hand"][rows, 0] - e["mes_hand"][rows[1], 0])
+    assert relative.action.low[0] == pytest.approx(min(offsets))
+    assert relative.action.high[0] == pytest.approx(max(offsets))
+    assert relative.action.low[1:] == absolute.action.low[1:]
+    assert relative.encoders == absolute.encoders
+
+
+def test_relative_hand_actions_are_anchored_on_the_newest_reading_on_every_path():
+    """`relative_hand_action`: the same weights and noise give the absolute policy's chunk with
+    the newest hand reading added to the hand column alone, eager and fast alike; training
+    regresses the recorded actions minus that reading."""
+    from dataclasses import replace
+
+    from hannes_imitation.bench import random_policy
+    from hannes_imitation.policy.diffusion import DiffusionPolicy
+    from hannes_imitation.policy.fast import FastPolicy
+
+    config = PolicyConfig(image_shape=(32, 32), down_dims=(16, 32), relative_hand_action=True)
+    relative = random_policy(config)
+    absolute = DiffusionPolicy(replace(config, relative_hand_action=False), relative.normalizer)
+    absolute.load_state_dict(relative.state_dict())
+    absolute.eval()
+    images = torch.randint(0, 256, (1, 2, 3, 96, 128), dtype=torch.uint8)
+    readings = torch.tensor([[[9000.0, 5000.0], [12000.0, 5000.0]]])
+    shift = torch.tensor([12000.0, 0.0, 0.0])
+
+    def chunk(model):
+        return model.predict(images, readings, generator=torch.Generator().manual_seed(3)).chunk
+
+    reference = chunk(absolute) + shift
+    torch.testing.assert_close(chunk(relative), reference)
+    for denoiser in ("torch", "native"):
+        fast = FastPolicy(relative, mode="exact", denoiser=denoiser)
+        torch.testing.assert_close(chunk(fast), reference, atol=1e-2, rtol=1e-4)
+    actions = torch.rand(1, 8, 3) * 100
+    losses = []
+    for model, target in ((relative, actions), (absolute, actions - shift)):
+        torch.manual_seed(5)
+        losses.append(model.loss(images, readings, target))
+    torch.testing.assert_close(losses[0], losses[1])

@@ -57,6 +57,10 @@ class PolicyConfig:
     # False: the hand's encoder alone is masked out (F/E's stays): a chunk cannot anchor its
     # closure on the hand's own lagging reading (finding 38), so it must read it from the frames.
     hand_encoder_input: bool = True
+    # True: the hand's actions are offsets from its newest encoder reading, added back on every
+    # inference path (`anchor_hand`); the chunk learns the lead the expert's commands keep over
+    # the lagging motor (finding 38) instead of re-deriving it from the reading each re-plan.
+    relative_hand_action: bool = False
     # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
     down_dims: tuple[int, ...] = (32, 64)
     kernel_size: int = 3

@@ -31,6 +31,18 @@ class ActionPrediction:
     executed: torch.Tensor  # (B, action_steps, 3): the part to execute, from index To-1
 
 
+def anchor_hand(chunk: torch.Tensor, encoders: torch.Tensor, config: PolicyConfig, sign: int = 1):
+    """With `relative_hand_action`, the chunk's hand column shifted by the newest hand encoder
+    reading: +1 turns predicted offsets into device units, -1 turns recorded actions into the
+    offsets the denoiser learns. Without it, the chunk unchanged."""
+    if not config.relative_hand_action:
+        return chunk
+    hand, reading = DOFS.index(HAND), ENCODED_DOFS.index(HAND)
+    shift = torch.zeros_like(chunk[:, :1])
+    shift[..., hand] = encoders[:, -1, reading].to(chunk)
+    return chunk + sign * shift
+
+
 def make_scheduler(config: PolicyConfig, sampler: str = "ddpm") -> DDPMScheduler | DDIMScheduler:
     kwargs = dict(
         num_train_timesteps=config.num_train_timesteps,
@@ -125,7 +137,9 @@ class DiffusionPolicy(nn.Module):
         if gravity is not None and self.gravity_head is not None:
             error = F.mse_loss(self.gravity_head(features).float(), gravity.float())
             auxiliary = self.config.gravity_loss_weight * error
-        clean = self.normalizer.action.normalize(actions.float())
+        clean = self.normalizer.action.normalize(
+            anchor_hand(actions.float(), encoders, self.config, -1)
+        )
         if self.config.noisings_per_sample > 1:
             cond = cond.repeat_interleave(self.config.noisings_per_sample, dim=0)
             clean = clean.repeat_interleave(self.config.noisings_per_sample, dim=0)
@@ -165,4 +179,5 @@ class DiffusionPolicy(nn.Module):
         chunk = self.normalizer.action.unnormalize(
             self.sample(self.global_condition(images, encoders), generator)
         )
+        chunk = anchor_hand(chunk, encoders, self.config)
         return ActionPrediction(chunk=chunk, executed=chunk[:, self.config.executed_slice])

@@ -36,7 +36,7 @@ from ..device import DOFS
 from ..errors import HannesError
 from .config import PolicyConfig
 from .cuda_graphs import CudaGraphed
-from .diffusion import ActionPrediction, DiffusionPolicy
+from .diffusion import ActionPrediction, DiffusionPolicy, anchor_hand
 from .fused_denoiser import FusedDenoiser
 from .native_denoiser import NativeDenoiser, native_available
 from .onnx_denoiser import denoiser_session, onnx_available
@@ -177,7 +177,7 @@ class FeatureCachingPolicy:
             encoders = as_encoders(encoders)
             if noise is None:
                 noise = self.draw_noise(len(features), generator)
-            chunk = self._actions(features, encoders, noise)
+            chunk = anchor_hand(self._actions(features, encoders, noise), encoders, self.config)
         return ActionPrediction(chunk=chunk, executed=chunk[:, self.config.executed_slice])
 
 

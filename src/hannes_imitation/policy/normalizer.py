@@ -8,13 +8,15 @@ divide by zero; it is mapped to 0 instead and unnormalizes back to its constant 
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
 
 from ..data.schema import ACTION_KEYS, ENCODER_KEYS
 from ..data.store import DatasetStore
+from ..data.windows import window_rows
+from ..device import DOFS, HAND
 from ..errors import HannesError
 
 RANGE_EPS = 1e-4  # diffusion_policy's range_eps: narrower ranges count as constant
@@ -108,3 +110,26 @@ def fit_normalizer(store: DatasetStore, episodes: Iterable[int]) -> PolicyNormal
         action=RangeNormalizer.fit(_stack(store, episodes, ACTION_KEYS)),
         encoders=RangeNormalizer.fit(_stack(store, episodes, ENCODER_KEYS)),
     )
+
+
+def relative_hand_normalizer(
+    normalizer: PolicyNormalizer,
+    store: DatasetStore,
+    windows: np.ndarray,
+    obs_steps: int,
+    horizon: int,
+) -> PolicyNormalizer:
+    """`normalizer` with the hand's action range refitted on what `relative_hand_action` trains
+    on: every training window's hand actions minus its newest observed hand reading (the
+    window's step To-1, where the executed actions begin)."""
+    n = store.n_steps
+    newest = window_rows(store, windows, np.array([obs_steps - 1]))
+    reading = store.read(HAND.encoder_key, 0, n)[:, 0][newest]  # (N, 1)
+    actions = store.read(HAND.action_key, 0, n)[:, 0][
+        window_rows(store, windows, np.arange(horizon))
+    ]
+    hand = RangeNormalizer.fit((actions - reading).reshape(-1, 1))
+    low, high = list(normalizer.action.low), list(normalizer.action.high)
+    index = DOFS.index(HAND)
+    low[index], high[index] = hand.low[0], hand.high[0]
+    return replace(normalizer, action=RangeNormalizer(tuple(low), tuple(high)))
