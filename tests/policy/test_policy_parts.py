@@ -198,9 +198,12 @@ def test_relative_hand_actions_are_anchored_on_the_newest_reading_on_every_path(
     for denoiser in ("torch", "native"):
         fast = FastPolicy(relative, mode="exact", denoiser=denoiser)
         torch.testing.assert_close(chunk(fast), reference, atol=1e-2, rtol=1e-4)
-    actions = torch.rand(1, 8, 3) * 100
+    batch = torch.cat((readings, readings + 4000))  # the second window reads 16000
+    actions = torch.rand(2, 8, 3) * 100
+    offsets = actions.clone()
+    offsets[..., 0] -= batch[:, -1, :1]
     losses = []
-    for model, target in ((relative, actions), (absolute, actions - shift)):
+    for model, target in ((relative, actions), (absolute, offsets)):
         torch.manual_seed(5)
-        losses.append(model.loss(images, readings, target))
+        losses.append(model.loss(images.expand(2, -1, -1, -1, -1), batch, target))
     torch.testing.assert_close(losses[0], losses[1])

@@ -39,7 +39,7 @@ def anchor_hand(chunk: torch.Tensor, encoders: torch.Tensor, config: PolicyConfi
         return chunk
     hand, reading = DOFS.index(HAND), ENCODED_DOFS.index(HAND)
     shift = torch.zeros_like(chunk[:, :1])
-    shift[..., hand] = encoders[:, -1, reading].to(chunk)
+    shift[:, 0, hand] = encoders[:, -1, reading].to(chunk)
     return chunk + sign * shift
 
 
