@@ -37,10 +37,9 @@ def anchor_hand(chunk: torch.Tensor, encoders: torch.Tensor, config: PolicyConfi
     offsets the denoiser learns. Without it, the chunk unchanged."""
     if not config.relative_hand_action:
         return chunk
-    hand, reading = DOFS.index(HAND), ENCODED_DOFS.index(HAND)
-    shift = torch.zeros_like(chunk[:, :1])
-    shift[:, 0, hand] = encoders[:, -1, reading].to(chunk)
-    return chunk + sign * shift
+    reading = ENCODED_DOFS.index(HAND)
+    hand = torch.tensor([float(d is HAND) for d in DOFS]).to(chunk)
+    return chunk + sign * encoders[:, -1:, reading : reading + 1].to(chunk) * hand
 
 
 def make_scheduler(config: PolicyConfig, sampler: str = "ddpm") -> DDPMScheduler | DDIMScheduler:

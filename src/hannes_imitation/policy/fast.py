@@ -177,7 +177,7 @@ class FeatureCachingPolicy:
             encoders = as_encoders(encoders)
             if noise is None:
                 noise = self.draw_noise(len(features), generator)
-            chunk = anchor_hand(self._actions(features, encoders, noise), encoders, self.config)
+            chunk = self._actions(features, encoders, noise)
         return ActionPrediction(chunk=chunk, executed=chunk[:, self.config.executed_slice])
 
 
@@ -262,7 +262,7 @@ class FastPolicy(FeatureCachingPolicy):
         if self._session is not None:
             return self._session(features, encoders, noise)
         chunk = self.sample(self.condition(features, encoders), noise=noise)
-        return (chunk - self._act_offset) / self._act_scale
+        return anchor_hand((chunk - self._act_offset) / self._act_scale, encoders, self.config)
 
 
 def loop_backend(denoiser: str, device: torch.device) -> str:

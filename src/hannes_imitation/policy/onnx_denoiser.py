@@ -24,7 +24,7 @@ from torch import nn
 from ..errors import HannesError
 from ..folders import file_written_atomically
 from .cache import cache_dir
-from .diffusion import DiffusionPolicy
+from .diffusion import DiffusionPolicy, anchor_hand
 from .fused_denoiser import FusedDenoiser
 from .sampler import SamplerPlan
 from .vision import FEATURE_DIM
@@ -50,11 +50,13 @@ def onnx_available() -> bool:
 
 
 class DenoiserGraph(nn.Module):
-    """Condition, the fused sampling loop and unnormalization: everything after the encoder."""
+    """Condition, the fused sampling loop, unnormalization and the hand's anchor
+    (`anchor_hand`): everything after the encoder, so the graph gives device units."""
 
     def __init__(self, policy: DiffusionPolicy, plan: SamplerPlan):
         super().__init__()
         self.denoiser = FusedDenoiser(policy.unet, plan)
+        self.config = policy.config
         zero = torch.zeros((), dtype=torch.float32)
         affines = (("enc", policy.encoder_affine(zero)),)
         affines += (("act", policy.normalizer.action._scale_offset(zero)),)
@@ -66,7 +68,7 @@ class DenoiserGraph(nn.Module):
         lowdim = encoders * self.enc_scale + self.enc_offset
         cond = torch.cat((features, lowdim), dim=-1).reshape(features.shape[0], -1)
         chunk = self.denoiser(cond, noise)
-        return (chunk - self.act_offset) / self.act_scale
+        return anchor_hand((chunk - self.act_offset) / self.act_scale, encoders, self.config)
 
 
 def export_graph(module: nn.Module, args: tuple, path: Path, names, outputs, dynamic) -> None:
