@@ -139,16 +139,19 @@ def test_user_errors_exit_2_with_one_line(exported, monkeypatch, capsys, tmp_pat
 
 
 def test_a_relative_hand_policys_graph_gives_device_units(tmp_path, monkeypatch):
-    """`relative_hand_action`: the denoiser graph adds the hand's newest reading itself, so
-    ONNX Runtime's chunk is the eager policy's, in device units."""
+    """`relative_hand_action`: the denoiser graph adds the hand's newest reading itself and
+    keeps the hand within its range, so ONNX Runtime's chunk is the eager policy's, in device
+    units."""
     from dataclasses import replace
 
     monkeypatch.setenv("HANNES_IMITATION_CACHE", str(tmp_path))
     policy = random_policy(replace(TINY, relative_hand_action=True), seed=2)
     images, encoders = observation(2, seed=4)
+    encoders[..., 0] = torch.tensor([[10.0, 30.0], [50.0, 70.0]])  # the hand in device units
     runner = FastPolicy(policy, mode="exact", denoiser="onnxruntime")
     out = runner.predict(images, encoders, generator=torch.Generator().manual_seed(1)).chunk
     ref = policy.predict(images, encoders, generator=torch.Generator().manual_seed(1)).chunk
     assert normalized_gap(policy, out, ref) < 1e-4
-    offsets = ref[..., 0] - encoders[:, -1:, 0]  # the sample is clipped to the hand's 0..100
-    assert offsets.min() > -1e-3 and offsets.max() < 100 + 1e-3
+    hand = ref[..., 0]  # reading + offset in 0..100 (the clipped sample), within 0..100
+    assert (hand >= encoders[:, -1:, 0] - 1e-3).all() and hand.max() <= 100
+    assert (hand == 100).any() and (hand < 100).any()

@@ -173,8 +173,8 @@ def test_relative_hand_range_is_fitted_on_offsets_from_each_windows_newest_readi
 
 def test_relative_hand_actions_are_anchored_on_the_newest_reading_on_every_path():
     """`relative_hand_action`: the same weights and noise give the absolute policy's chunk with
-    the newest hand reading added to the hand column alone, eager and fast alike; training
-    regresses the recorded actions minus that reading."""
+    the newest hand reading added to the hand column alone, kept within the hand's range, eager
+    and fast alike; training regresses the recorded actions minus that reading."""
     from dataclasses import replace
 
     from hannes_imitation.bench import random_policy
@@ -187,18 +187,20 @@ def test_relative_hand_actions_are_anchored_on_the_newest_reading_on_every_path(
     absolute.load_state_dict(relative.state_dict())
     absolute.eval()
     images = torch.randint(0, 256, (1, 2, 3, 96, 128), dtype=torch.uint8)
-    readings = torch.tensor([[[9000.0, 5000.0], [12000.0, 5000.0]]])
-    shift = torch.tensor([12000.0, 0.0, 0.0])
+    readings = torch.tensor([[[20.0, 5000.0], [40.0, 5000.0]]])  # the hand in device units
+    shift = torch.tensor([40.0, 0.0, 0.0])
 
     def chunk(model):
         return model.predict(images, readings, generator=torch.Generator().manual_seed(3)).chunk
 
     reference = chunk(absolute) + shift
+    reference[..., 0] = reference[..., 0].clamp(max=100.0)  # within the hand's range
+    assert (reference[..., 0] == 100).any() and (reference[..., 0] < 100).any()
     torch.testing.assert_close(chunk(relative), reference)
     for denoiser in ("torch", "native"):
         fast = FastPolicy(relative, mode="exact", denoiser=denoiser)
         torch.testing.assert_close(chunk(fast), reference, atol=1e-2, rtol=1e-4)
-    batch = torch.cat((readings, readings + 4000))  # the second window reads 16000
+    batch = torch.cat((readings, readings + 30))  # the second window reads 70
     actions = torch.rand(2, 8, 3) * 100
     offsets = actions.clone()
     offsets[..., 0] -= batch[:, -1, :1]

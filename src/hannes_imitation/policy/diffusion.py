@@ -33,13 +33,17 @@ class ActionPrediction:
 
 def anchor_hand(chunk: torch.Tensor, encoders: torch.Tensor, config: PolicyConfig, sign: int = 1):
     """With `relative_hand_action`, the chunk's hand column shifted by the newest hand encoder
-    reading: +1 turns predicted offsets into device units, -1 turns recorded actions into the
-    offsets the denoiser learns. Without it, the chunk unchanged."""
+    reading: +1 turns predicted offsets into device units, within the hand's range (as the
+    clipped sample of an absolute policy is), -1 turns recorded actions into the offsets the
+    denoiser learns. Without it, the chunk unchanged."""
     if not config.relative_hand_action:
         return chunk
     reading = ENCODED_DOFS.index(HAND)
-    hand = torch.tensor([float(d is HAND) for d in DOFS]).to(chunk)
-    return chunk + sign * encoders[:, -1:, reading : reading + 1].to(chunk) * hand
+    hand = torch.tensor([d is HAND for d in DOFS], device=chunk.device)
+    shifted = chunk + sign * encoders[:, -1:, reading : reading + 1].to(chunk) * hand
+    if sign < 0:
+        return shifted
+    return torch.where(hand, shifted.clamp(HAND.low, HAND.high), shifted)
 
 
 def make_scheduler(config: PolicyConfig, sampler: str = "ddpm") -> DDPMScheduler | DDIMScheduler:
