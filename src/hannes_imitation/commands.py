@@ -172,6 +172,7 @@ def _cmd_reproduce(args) -> int:
         demos_per_object=args.demos_per_object,
         perturb_wrist=args.perturb_wrist,
         perturb_hand=args.perturb_hand,
+        object_hue_jitter=args.object_hue_jitter,
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,

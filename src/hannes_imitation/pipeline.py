@@ -43,6 +43,8 @@ class Plan:
     # shares of the demos collected as recovery demonstrations (`sim/perturbation.py`)
     perturb_wrist: float = 0.0
     perturb_hand: float = 0.0
+    # demos' object colours turned by up to this share of the hue circle (0: their own colours)
+    object_hue_jitter: float = 0.0
     # random primitives (`sim/random_objects.py`) whose expert demos join the training store,
     # `shape_demos` per shape and scenario: more shapes than the paper's 15 to learn closing from
     random_shapes: int = 0
@@ -139,10 +141,7 @@ def run_pipeline(plan: Plan, out: str | Path) -> dict:
             plan.objects,
             plan.demos_per_object,
             store,
-            workers=plan.workers,
-            seed=plan.seed,
-            perturb_wrist=plan.perturb_wrist,
-            perturb_hand=plan.perturb_hand,
+            **_collection_options(plan),
         ),
     )
     training_store = _training_store(plan, stages, store)
@@ -230,6 +229,17 @@ def check_objects_files(plan: Plan) -> None:
         )
 
 
+def _collection_options(plan: Plan) -> dict:
+    """What every training collection of the plan shares: workers, seed and how demos vary."""
+    return {
+        "workers": plan.workers,
+        "seed": plan.seed,
+        "perturb_wrist": plan.perturb_wrist,
+        "perturb_hand": plan.perturb_hand,
+        "object_hue_jitter": plan.object_hue_jitter,
+    }
+
+
 def _training_store(plan: Plan, stages: Stages, store: Path) -> Path:
     """The store training reads: the paper's demos, then those of the plan's random shapes and
     of its training objects (same scenarios and recovery shares as the paper's objects), joined;
@@ -300,11 +310,8 @@ def _collect_objects_file(
             list(load_objects_file(objects_file)),
             demos,
             store,
-            workers=plan.workers,
-            seed=plan.seed,
             objects_file=objects_file,
-            perturb_wrist=plan.perturb_wrist,
-            perturb_hand=plan.perturb_hand,
+            **_collection_options(plan),
         )
 
     stages.run(name, store, work)

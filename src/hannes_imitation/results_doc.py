@@ -366,6 +366,12 @@ def _design(plan: dict) -> str:
         if plan.get(key)
     ]
     recovery = f"; recovery demonstrations: {', '.join(shares)}" if shares else ""
+    if plan.get("object_hue_jitter"):
+        recovery += (
+            f"; each demonstration's object colours turned by up to "
+            f"{plan['object_hue_jitter']:g} of the hue circle (training only: the trials below "
+            "show every object in its own colours)"
+        )
     joined = []
     drawn = []
     if plan.get("random_shapes"):

@@ -105,6 +105,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         random_bottles=1,
         training_objects_file=str(extra),
         training_object_demos=2,
+        object_hue_jitter=0.5,  # every training collection gets it, the evaluations do not
         overrides=(*TINY.overrides, "gravity_loss_weight=1.0"),  # the join keeps the gravity
     )
     run_pipeline(plan, out)
@@ -119,6 +120,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
     assert objects.n_episodes >= 1
     assert training.n_episodes == paper.n_episodes + shapes.n_episodes + objects.n_episodes
     assert training.optional_keys == (GRAVITY_KEY,)
+    assert all(0 < abs(label["object_hue"]) <= 0.5 for label in training.labels)
     assert [label["object"] for label in training.labels[: paper.n_episodes]] == ["013_apple"] * 3
     assert json.loads((out / "run" / "run.json").read_text())["dataset"].endswith("training.zarr")
     trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
@@ -131,6 +133,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         "objects of `extra.json` x 2 per scenario, so the policy rows are not the paper's design"
         in text
     )
+    assert "object colours turned by up to 0.5 of the hue circle (training only" in text
     assert "reads gravity's direction in the camera frame from single frames" in text
     assert (tmp_path / "docs" / "images" / "results_camera_gravity.png").exists()
     written = json.loads((out / "random_objects.json").read_text())

@@ -61,6 +61,43 @@ def add_material(
     return name
 
 
+# --- recolouring ---------------------------------------------------------------------------------
+
+
+def rotate_hue(rgb: np.ndarray, turns: float) -> np.ndarray:
+    """`rgb` (..., 3), uint8 or floats in 0..1, with every hue turned by `turns` of the colour
+    circle; saturation and value are kept, so greys and whites stay as they are."""
+    rgb = np.asarray(rgb)
+    scale = 255.0 if rgb.dtype == np.uint8 else 1.0
+    flat = np.ascontiguousarray(rgb.reshape(-1, 1, 3), np.float32) / scale
+    hsv = cv2.cvtColor(flat, cv2.COLOR_RGB2HSV)  # float input: hue in degrees
+    hsv[..., 0] = (hsv[..., 0] + 360.0 * turns) % 360.0
+    out = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB).reshape(rgb.shape)
+    if rgb.dtype == np.uint8:
+        return np.clip(np.rint(out * 255.0), 0, 255).astype(np.uint8)
+    return np.clip(out, 0.0, 1.0).astype(rgb.dtype)
+
+
+def rotate_body_hue(model: mujoco.MjModel, body: str, turns: float) -> None:
+    """Turn the hue of all the palm camera sees of `body` (its geoms' colours and their
+    materials' textures) on the compiled model, in place: a look the scene never had, with the
+    shape, the scene and every random draw unchanged. Call it before a renderer uploads the
+    model's textures."""
+    body_id = model.body(body).id
+    role = int(mujoco.mjtTextureRole.mjTEXROLE_RGB)
+    textures = set()
+    for geom in np.flatnonzero(model.geom_bodyid == body_id):
+        model.geom_rgba[geom, :3] = rotate_hue(model.geom_rgba[geom, :3], turns)
+        material = model.geom_matid[geom]
+        if material >= 0 and model.mat_texid[material, role] >= 0:
+            textures.add(int(model.mat_texid[material, role]))
+    for texture in textures:
+        h, w, c = (int(a[texture]) for a in (model.tex_height, model.tex_width, model.tex_nchannel))
+        start = model.tex_adr[texture]
+        pixels = model.tex_data[start : start + h * w * c].reshape(h, w, c)
+        pixels[..., :3] = rotate_hue(pixels[..., :3], turns)
+
+
 # --- surfaces ------------------------------------------------------------------------------------
 
 

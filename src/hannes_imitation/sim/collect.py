@@ -8,7 +8,9 @@ scenario, object, index), so any selection of the design reproduces the same dem
 trials in parallel; the main process appends finished demos to the store in design order; the
 store appears at its path only when the collection is complete. With `perturb_wrist` or
 `perturb_hand` > 0 that share of the demos disturbs the wrist, or keeps the hand open, for a
-moment while recording the expert's commands (`perturbation.py`).
+moment while recording the expert's commands (`perturbation.py`). With `object_hue_jitter` > 0
+every demo's object wears its colours turned by a random share of the hue circle (drawn per
+demo, up to that many turns either way), so that its colour no longer tells the grasp.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ class Demo:
     distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
     camera_gravity: np.ndarray | None = None  # (T, 3) privileged, an auxiliary training target
     perturbations: tuple[WristPerturbation | HandDelay, ...] = ()
+    object_hue: float = 0.0  # turns of the hue circle the object's colours were given
 
     def label(self) -> dict:
         label = {
@@ -68,6 +71,8 @@ class Demo:
         }
         for perturbation in self.perturbations:
             label[perturbation.LABEL] = perturbation.label()
+        if self.object_hue:
+            label["object_hue"] = round(self.object_hue, 6)
         return label
 
     def episode(self) -> dict[str, np.ndarray]:
@@ -94,14 +99,25 @@ def run_demo(
     objects_file: str | None = None,
     perturb_wrist: float = 0.0,
     perturb_hand: float = 0.0,
+    object_hue_jitter: float = 0.0,
 ) -> Demo:
     """One expert demonstration, recorded at the control rate. With probability `perturb_wrist`
     the wrist is disturbed once, with probability `perturb_hand` the hand is kept open for a
     while after the expert closes it; the store keeps the expert's commands. The draws come
     from seed + 3, the wrist's first, so demos drawn unperturbed stay those of no perturbation
-    and a wrist-only collection stays the same when the hand's share is added."""
+    and a wrist-only collection stays the same when the hand's share is added. The object's hue
+    turn comes from seed + 5, so the scene, the expert and the perturbations are those of the
+    demo with its own colours."""
     seed = episode_seed(base_seed, scenario, object_name, index)
-    sim = GraspSim(scenario, object_name, seed, raw_frames=raw, objects=file_objects(objects_file))
+    hue = np.random.default_rng(seed + 5).uniform(-1, 1) * object_hue_jitter
+    sim = GraspSim(
+        scenario,
+        object_name,
+        seed,
+        raw_frames=raw,
+        objects=file_objects(objects_file),
+        object_hue=hue,
+    )
     expert = ScriptedExpert.for_trial(sim, seed)
     perturbations = []
     rng = np.random.default_rng(seed + 3)
@@ -143,6 +159,7 @@ def run_demo(
         np.array(distances),
         np.stack(gravity),
         tuple(perturbations),
+        hue,
     )
 
 
@@ -193,6 +210,7 @@ def collect(
     objects_file: str | Path | None = None,
     perturb_wrist: float = 0.0,
     perturb_hand: float = 0.0,
+    object_hue_jitter: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
@@ -201,11 +219,25 @@ def collect(
     for name, share in (("wrist", perturb_wrist), ("hand", perturb_hand)):
         if not 0.0 <= share <= 1.0:
             raise HannesError(f"--perturb-{name} is a share of the demos, 0..1, got {share}")
+    if not 0.0 <= object_hue_jitter <= 0.5:
+        raise HannesError(
+            f"--object-hue-jitter is turns of the hue circle, 0..0.5, got {object_hue_jitter}"
+        )
     out = Path(out)
     raw_dir = Path(raw_dir) if raw_dir else None
     objects_file = str(objects_file) if objects_file else None
     jobs = [
-        (s, o, k, seed, raw_dir is not None, objects_file, perturb_wrist, perturb_hand)
+        (
+            s,
+            o,
+            k,
+            seed,
+            raw_dir is not None,
+            objects_file,
+            perturb_wrist,
+            perturb_hand,
+            object_hue_jitter,
+        )
         for s in scenarios
         for o in objects
         for k in range(episodes_per_object)

@@ -27,6 +27,7 @@ def _cmd_collect(args) -> int:
         objects_file=args.objects_file,
         perturb_wrist=args.perturb_wrist,
         perturb_hand=args.perturb_hand,
+        object_hue_jitter=args.object_hue_jitter,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -116,7 +117,8 @@ def check_plain_share(share: float, printed: bool, printed_flag: str) -> None:
 
 
 def add_perturb_args(parser: argparse.ArgumentParser) -> None:
-    """The shares of recovery demonstrations, for every command that collects."""
+    """How the demonstrations are varied (recovery shares, object colours), for every command
+    that collects."""
     parser.add_argument(
         "--perturb-wrist",
         type=float,
@@ -132,6 +134,14 @@ def add_perturb_args(parser: argparse.ArgumentParser) -> None:
         metavar="SHARE",
         help="share of demos (0..1) whose hand stays open 0.2-1 s after the expert closes it, "
         "the expert's closing recorded (default 0)",
+    )
+    parser.add_argument(
+        "--object-hue-jitter",
+        type=float,
+        default=0.0,
+        metavar="TURNS",
+        help="turn each demo's object colours by a random share of the hue circle, up to TURNS "
+        "(0..0.5; 0.5: any hue) either way, so that colour does not tell the grasp (default 0)",
     )
 
 

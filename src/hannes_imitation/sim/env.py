@@ -30,6 +30,7 @@ from ..device import (
     wrist_fe_units,
 )
 from ..frames import to_policy_frame
+from .appearance import rotate_body_hue
 from .camera_effects import CameraEffects, view_distance
 from .grasp import GraspPlan, plan_grasp
 from .hand import TENDON_CLOSED
@@ -121,8 +122,11 @@ class GraspSim:
         camera: bool = True,
         raw_frames: bool = False,
         objects: Mapping[str, ObjectSpec] | None = None,
+        object_hue: float = 0.0,
     ):
-        """`objects` adds objects by name (e.g. from `load_objects_file`) to the catalogue's."""
+        """`objects` adds objects by name (e.g. from `load_objects_file`) to the catalogue's;
+        `object_hue` turns the object's colours by that many turns of the hue circle (training
+        demonstrations whose colours do not tell the grasp: `collect(object_hue_jitter=...)`)."""
         self.scenario, self.object_name, self.seed = scenario, object_name, seed
         self.camera, self.raw_frames = camera, raw_frames
         rng = np.random.default_rng(seed)
@@ -132,6 +136,8 @@ class GraspSim:
             rng,
             use_mesh=use_mesh,
         )
+        if object_hue:
+            rotate_body_hue(self.model, OBJECT_BODY, object_hue)
         self.data = mujoco.MjData(self.model)
         yaw = rng.uniform(-0.15, 0.15)
         pitch = rng.uniform(-0.05, 0.25)
