@@ -1,4 +1,4 @@
-"""`--object-hue-jitter`: demonstrations whose object wears other colours and nothing else changes."""
+"""`--object-hue-jitter`: demos whose object wears other colours, and nothing else changes."""
 
 from __future__ import annotations
 
@@ -50,6 +50,6 @@ def test_a_jittered_demo_records_its_hue_and_the_same_expert():
 
 
 def test_collect_refuses_a_hue_jitter_past_half_a_turn(tmp_path):
-    with pytest.raises(HannesError, match="0..0.5"):
+    with pytest.raises(HannesError, match=r"0\.\.0\.5"):
         collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", object_hue_jitter=0.7)
     assert not (tmp_path / "s.zarr").exists()
