@@ -182,3 +182,32 @@ def test_threaded_inference_overrun_stops_rotation():
     release.set()
     assert_safe(prosthesis)
     assert result.interventions.get("inference overrun", 0) > 0
+
+
+@pytest.mark.parametrize("reading", [np.nan, 1e6, -50.0])
+def test_a_hand_encoder_that_reads_wrong_under_relative_hand_actions_stays_safe(reading):
+    """A policy whose hand actions are offsets from the hand's encoder (`relative_hand_action`)
+    follows that reading: a broken encoder (NaN, far out of range, negative, still fresh) must
+    still give finite commands within bounds and rate limits. A NaN reading makes the next
+    chunk NaN (the encoder is an input too): from there on P/S is held at 0."""
+    import torch
+
+    from hannes_imitation.bench import random_policy
+    from hannes_imitation.control.policies import DiffusionPolicyRunner
+    from hannes_imitation.policy.config import PolicyConfig
+
+    torch.manual_seed(0)
+    config = PolicyConfig(image_shape=(32, 32), down_dims=(16, 32), relative_hand_action=True)
+    model = random_policy(config)
+    for seed in range(2):
+        clock = FakeClock()
+        start = random_time(seed)
+        prosthesis = FakeProsthesis(clock, misread=(start, reading))
+        policy = DiffusionPolicyRunner(model, seed=seed)
+        result, prosthesis = run(seed, policy=policy, prosthesis=prosthesis, clock=clock)
+        assert_safe(prosthesis)
+        assert result.end == "time limit"
+        if np.isnan(reading):
+            caught = [t for t, why in result.intervention_log if why == "non-finite wrist_PS"]
+            assert caught and caught[0] <= start + (config.action_steps + 1) * DT + 1e-9
+            assert np.all(ps_after(prosthesis, caught[0]) == 0)

@@ -1,7 +1,8 @@
 """Fault-injecting stand-ins for the clock, camera, prosthesis and policy.
 
 They let the safety-relevant paths run without a hand or a simulation: a camera that stalls or
-delivers frames out of order, encoders that drop out, a link that is lost, a policy that returns
+delivers frames out of order, encoders that drop out or read wrong, a link that is lost, a policy
+that returns
 NaN, inf or out-of-range actions, raises, or is slower than a chunk, and Ctrl-C at any moment.
 Everything sent and every stop is recorded for the assertions.
 """
@@ -56,11 +57,14 @@ class FakeCamera:
 @dataclass
 class FakeProsthesis(Prosthesis):
     """Encoders follow the commanded positions; `dropout` (start, end) freezes the encoder
-    stream; from `link_lost_at` every read and send raises `LinkLost`."""
+    stream; `misread` (start, value) makes the hand's encoder read `value` from `start`, its
+    readings still fresh (a broken sensor, not a lost one); from `link_lost_at` every read and
+    send raises `LinkLost`."""
 
     clock: FakeClock
     integer_commands: bool = False
     dropout: tuple[float, float] | None = None
+    misread: tuple[float, float] | None = None
     link_lost_at: float | None = None
     sent: list[tuple[float, np.ndarray]] = field(default_factory=list)
     stops: list[float] = field(default_factory=list)
@@ -80,7 +84,10 @@ class FakeProsthesis(Prosthesis):
         frozen = self.dropout is not None and self.dropout[0] - 1e-9 <= now < self.dropout[1] - 1e-9
         if self._state is None or not frozen:
             positions = self.sent[-1][1][: len(ENCODED_DOFS)] if self.sent else np.zeros(2)
-            self._state = ProsthesisState(now, np.array(positions, dtype=float))
+            positions = np.array(positions, dtype=float)
+            if self.misread is not None and now >= self.misread[0] - 1e-9:
+                positions[0] = self.misread[1]
+            self._state = ProsthesisState(now, positions)
         return self._state
 
     def send(self, command: np.ndarray) -> None:
