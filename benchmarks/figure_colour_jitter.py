@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
+from failure_modes import save_figure
 
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.device import CONTROL_PERIOD_S
@@ -63,9 +64,7 @@ def main() -> None:
     for column in range(1, DRAWS + 1):
         axes[0, column].set_title(f"jitter draw {column}", fontsize=9)
     fig.suptitle("colour jitter 0.4, hue 0.5 turn: palm frames 1 s before the expert closes")
-    fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
+    save_figure(fig, args.out)
     print(args.out)
 
 

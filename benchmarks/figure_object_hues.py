@@ -18,6 +18,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from failure_modes import save_figure
 
 from hannes_imitation.device import CONTROL_PERIOD_S
 from hannes_imitation.sim.collect import episode_seed
@@ -78,9 +79,7 @@ def main() -> None:
         "(palm frames 1 s before closing)",
         fontsize=9,
     )
-    fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
+    save_figure(fig, args.out)
     print(args.out)
 
 
