@@ -1,0 +1,211 @@
+"""Does the palm camera tell a side grasp from a top grasp on objects it never saw, once the
+objects' colours no longer do? A probe of the colour shortcut behind the wrist's wrong preset.
+
+Among the paper's 15 seen objects the three taken from the side are white, blue and
+white-and-yellow, while the yellow power drill, pear and tennis ball are taken from the top, so a
+new yellow bottle (the mustard bottle, a side grasp) may look like a top grasp. This trains the
+small probe CNN of `bench_observability.py` (two frames 0.2 s apart at 64x48, as the policy sees
+them) to tell the grasp kind (`sim.grasp.taken_from_side`) from the approach frames of expert
+demonstrations (from the start of the trial to the expert's closing onset), in three arms:
+
+- `plain`: a store of the 15 objects in their own colours;
+- `frame hue`: the same store, each training pair's hue turned at random, whole frame
+  (`appearance.rotate_hue`; as the policy's colour jitter with hue 0.5 does);
+- `object hue`: a store of the same demonstrations collected with `--object-hue-jitter 0.5`
+  (only the object's colours turned; the scene as it was).
+
+and tests each on held-out demonstrations in their own colours: the 15 seen objects in new
+scenes and the 5 unseen ones, per object and by time before closing. Two probe seeds per arm.
+
+    .venv/bin/python benchmarks/grasp_kind_probe.py --plain runs/reproduce-v33p/dataset.zarr \\
+        --object-hue runs/reproduce-v34/dataset.zarr --test runs/probe/seen.zarr \\
+        runs/probe/unseen.zarr --out docs/images/grasp_kind_probe.png \\
+        --table benchmarks/results/grasp_kind_probe.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
+from bench_observability import PAIR_LAG, PROBE_INPUTS, _probe, _tensor, frame_pairs
+from failure_modes import save_figure
+from tqdm import tqdm
+
+from hannes_imitation.data.store import DatasetStore
+from hannes_imitation.device import CONTROL_PERIOD_S
+from hannes_imitation.sim.appearance import rotate_hue
+from hannes_imitation.sim.grasp import taken_from_side
+from hannes_imitation.sim.objects import get_object
+
+SIZE = PROBE_INPUTS["64x48"]
+CLOSING_UNITS = 5.0  # the expert's hand command past this: closing has started
+TRAIN_STEPS = 1500
+SEEDS = (0, 1)
+BINS_S = ((0.0, 1.0), (1.0, 2.0), (2.0, 99.0))  # time before the expert's closing onset
+
+
+def side_grasp(object_name: str) -> bool:
+    return taken_from_side(get_object(object_name).half_extents())
+
+
+def approach_pairs(path: Path) -> dict[str, np.ndarray]:
+    """Every approach step's probe pair, with its episode's object, its label (side grasp) and
+    how long before the expert's closing onset it is (s)."""
+    store = DatasetStore(path)
+    frames, objects, side, before, episode = [], [], [], [], []
+    for e, label in enumerate(tqdm(store.labels, desc=f"read {path.name}", unit="demo")):
+        start, stop = store.episode_bounds(e)
+        hand = store.read("ref_move_hand", start, stop)
+        closing = (
+            int(np.argmax(hand > CLOSING_UNITS)) if (hand > CLOSING_UNITS).any() else len(hand)
+        )
+        images = store.read("image_in_hand", start, start + closing + 1)
+        frames.append(images)
+        objects += [label["object"]] * len(images)
+        side += [side_grasp(label["object"])] * len(images)
+        before.append((closing - np.arange(len(images))) * CONTROL_PERIOD_S)
+        episode += [e] * len(images)
+    episode = np.array(episode)
+    return {
+        "pairs": frame_pairs(np.concatenate(frames), episode, SIZE),
+        "object": np.array(objects),
+        "side": np.array(side),
+        "before_s": np.concatenate(before),
+    }
+
+
+def hue_turned(pairs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Each pair's two frames turned by one random share of the hue circle."""
+    return np.stack([rotate_hue(pair, rng.uniform(-0.5, 0.5)) for pair in pairs])
+
+
+def train(data: dict, seed: int, frame_hue: bool) -> torch.nn.Module:
+    """The probe, `TRAIN_STEPS` batches of 64 with a cosine-decayed rate, side and top grasps
+    drawn equally often (the store has about one side grasp in five)."""
+    torch.manual_seed(seed)
+    torch.set_num_threads(1)
+    model = _probe()
+    optimiser = torch.optim.AdamW(model.parameters(), 2e-3, weight_decay=1e-4)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, TRAIN_STEPS)
+    rng = np.random.default_rng(seed)
+    groups = [np.flatnonzero(data["side"] == kind) for kind in (False, True)]
+    for _ in range(TRAIN_STEPS):
+        batch = np.concatenate([rng.choice(g, 32) for g in groups])
+        pairs = data["pairs"][batch]
+        if frame_hue:
+            pairs = hue_turned(pairs, rng)
+        images = _tensor(pairs)
+        if rng.random() < 0.5:  # mirrored views are the same grasp
+            images = images.flip(3)
+        target = torch.from_numpy(data["side"][batch]).float()
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(
+            model(images).squeeze(1), target
+        )
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        schedule.step()
+    return model.eval()
+
+
+def side_probability(model: torch.nn.Module, pairs: np.ndarray) -> np.ndarray:
+    with torch.no_grad():
+        chunks = [model(_tensor(pairs[i : i + 512])) for i in range(0, len(pairs), 512)]
+    return torch.sigmoid(torch.cat(chunks).squeeze(1)).numpy()
+
+
+def scores(tests: dict, models: list) -> dict:
+    """Per object and time bin, the share of frames whose grasp kind the probes get right
+    (pooled over the probe seeds), and the mean side probability on each object."""
+    out = defaultdict(dict)
+    for name, data in tests.items():
+        right = np.mean(
+            [(side_probability(m, data["pairs"]) > 0.5) == data["side"] for m in models], 0
+        )
+        for obj in dict.fromkeys(data["object"]):
+            here = data["object"] == obj
+            out[obj]["all"] = float(right[here].mean())
+            for lo, hi in BINS_S:
+                sel = here & (data["before_s"] >= lo) & (data["before_s"] < hi)
+                out[obj][f"{lo:g}-{hi:g} s"] = float(right[sel].mean()) if sel.any() else np.nan
+            out[obj]["test"] = name
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--plain", type=Path, required=True, help="the 15 objects' store")
+    parser.add_argument("--object-hue", type=Path, required=True, help="... collected with hues")
+    parser.add_argument("--test", type=Path, nargs="+", required=True, help="held-out stores")
+    parser.add_argument("--out", type=Path, required=True, help="the figure (PNG)")
+    parser.add_argument("--table", type=Path, required=True, help="the table (Markdown)")
+    args = parser.parse_args()
+    plain, hued = approach_pairs(args.plain), approach_pairs(args.object_hue)
+    tests = {path.stem: approach_pairs(path) for path in args.test}
+    arms = {"plain": (plain, False), "frame hue": (plain, True), "object hue": (hued, False)}
+    results, seconds = {}, {}
+    for arm, (data, frame_hue) in arms.items():
+        started = time.perf_counter()
+        models = [train(data, seed, frame_hue) for seed in tqdm(SEEDS, desc=arm, unit="probe")]
+        seconds[arm] = (time.perf_counter() - started) / len(SEEDS)
+        results[arm] = scores(tests, models)
+    objects = list(results["plain"])
+    columns = ["all", *(f"{lo:g}-{hi:g} s" for lo, hi in BINS_S)]
+    lines = [
+        f"Grasp kind read from two palm frames 0.2 s apart (64x48), {TRAIN_STEPS} probe steps, "
+        f"{len(SEEDS)} probe seeds pooled; share of approach frames right, in time before the "
+        "expert's closing onset. Train: " + ", ".join(f"{a} {s:.0f} s" for a, s in seconds.items()),
+        "",
+        "| object | test | kind | " + " | ".join(f"{a}: {c}" for a in arms for c in columns) + " |",
+        "|---|---|---|" + "---|" * (len(arms) * len(columns)),
+    ]
+    for obj in objects:
+        row = [f"{100 * results[a][obj][c]:.0f} %" for a in arms for c in columns]
+        kind = "side" if side_grasp(obj) else "top"
+        lines.append(
+            f"| {obj} | {results['plain'][obj]['test']} | {kind} | " + " | ".join(row) + " |"
+        )
+    for name in tests:
+        for arm in arms:
+            group = [results[arm][o]["all"] for o in objects if results[arm][o]["test"] == name]
+            lines.append(f"\n{name}, {arm}: mean over objects {100 * np.mean(group):.0f} %")
+    args.table.parent.mkdir(parents=True, exist_ok=True)
+    args.table.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+    fig, ax = plt.subplots(figsize=(11, 4.2))
+    width = 0.8 / len(arms)
+    x = np.arange(len(objects))
+    for i, arm in enumerate(arms):
+        ax.bar(
+            x + (i - 1) * width, [100 * results[arm][o]["all"] for o in objects], width, label=arm
+        )
+    ax.set_xticks(
+        x,
+        [f"{o}\n({'side' if side_grasp(o) else 'top'})" for o in objects],
+        rotation=70,
+        fontsize=7,
+    )
+    ax.axhline(50, color="grey", lw=0.8, ls=":")
+    ax.set_ylabel("approach frames with the grasp kind right (%)")
+    ax.set_title(
+        "Side or top grasp from two palm frames, probe trained on the 15 seen objects' demos: "
+        f"plain, whole-frame hue, object hue (pair lag {PAIR_LAG} steps)",
+        fontsize=9,
+    )
+    ax.legend(fontsize=8, loc="lower left", ncols=3)
+    save_figure(fig, args.out)
+    print(args.out)
+
+
+if __name__ == "__main__":
+    main()
