@@ -17,6 +17,10 @@ demonstrations (from the start of the trial to the expert's closing onset), in t
 and tests each on held-out demonstrations in their own colours: the 15 seen objects in new
 scenes and the 5 unseen ones, per object and by time before closing. Two probe seeds per arm.
 
+`--target turn` asks the decision the policy acts on instead: which way the expert turns P/S
+(its command's sign), on the frames where it turns; that needs the grasp kind and the wrist's
+roll, which only the view tells (P/S has no encoder).
+
     .venv/bin/python benchmarks/grasp_kind_probe.py --plain runs/reproduce-v33p/dataset.zarr \\
         --object-hue runs/reproduce-v34/dataset.zarr --test runs/probe/seen.zarr \\
         runs/probe/unseen.zarr --out docs/images/grasp_kind_probe.png \\
@@ -51,6 +55,10 @@ CLOSING_UNITS = 5.0  # the expert's hand command past this: closing has started
 TRAIN_STEPS = 1500
 SEEDS = (0, 1)
 BINS_S = ((0.0, 1.0), (1.0, 2.0), (2.0, 99.0))  # time before the expert's closing onset
+WHAT = {  # per target: what the probe reads, and from which frames
+    "kind": ("the grasp kind (side or top)", "approach frames"),
+    "turn": ("which way the expert turns P/S", "frames where the expert turns P/S"),
+}
 
 
 def side_grasp(object_name: str) -> bool:
@@ -61,7 +69,7 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
     """Every approach step's probe pair, with its episode's object, its label (side grasp) and
     how long before the expert's closing onset it is (s)."""
     store = DatasetStore(path)
-    frames, objects, side, before, episode = [], [], [], [], []
+    frames, objects, side, before, episode, turn = [], [], [], [], [], []
     for e, label in enumerate(tqdm(store.labels, desc=f"read {path.name}", unit="demo")):
         start, stop = store.episode_bounds(e)
         hand = store.read("ref_move_hand", start, stop)
@@ -69,6 +77,7 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
             int(np.argmax(hand > CLOSING_UNITS)) if (hand > CLOSING_UNITS).any() else len(hand)
         )
         images = store.read("image_in_hand", start, start + closing + 1)
+        turn.append(store.read("ref_move_wrist_PS", start, start + len(images)).ravel())
         frames.append(images)
         objects += [label["object"]] * len(images)
         side += [side_grasp(label["object"])] * len(images)
@@ -80,7 +89,17 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
         "object": np.array(objects),
         "side": np.array(side),
         "before_s": np.concatenate(before),
+        "turn": np.concatenate(turn),
     }
+
+
+def for_target(data: dict, target: str) -> dict:
+    """The frames and labels of `target`: every approach frame's grasp kind ("kind", label
+    side), or the frames where the expert turns P/S and which way ("turn", label positive)."""
+    if target == "kind":
+        return {**data, "label": data["side"]}
+    keep = data["turn"] != 0
+    return {**{k: v[keep] for k, v in data.items()}, "label": data["turn"][keep] > 0}
 
 
 def hue_turned(pairs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -89,15 +108,15 @@ def hue_turned(pairs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def train(data: dict, seed: int, frame_hue: bool) -> torch.nn.Module:
-    """The probe, `TRAIN_STEPS` batches of 64 with a cosine-decayed rate, side and top grasps
-    drawn equally often (the store has about one side grasp in five)."""
+    """The probe, `TRAIN_STEPS` batches of 64 with a cosine-decayed rate, both labels drawn
+    equally often (the store has about one side grasp in five)."""
     torch.manual_seed(seed)
     torch.set_num_threads(1)
     model = _probe()
     optimiser = torch.optim.AdamW(model.parameters(), 2e-3, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, TRAIN_STEPS)
     rng = np.random.default_rng(seed)
-    groups = [np.flatnonzero(data["side"] == kind) for kind in (False, True)]
+    groups = [np.flatnonzero(data["label"] == kind) for kind in (False, True)]
     for _ in range(TRAIN_STEPS):
         batch = np.concatenate([rng.choice(g, 32) for g in groups])
         pairs = data["pairs"][batch]
@@ -106,7 +125,7 @@ def train(data: dict, seed: int, frame_hue: bool) -> torch.nn.Module:
         images = _tensor(pairs)
         if rng.random() < 0.5:  # mirrored views are the same grasp
             images = images.flip(3)
-        target = torch.from_numpy(data["side"][batch]).float()
+        target = torch.from_numpy(data["label"][batch]).float()
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
             model(images).squeeze(1), target
         )
@@ -117,20 +136,18 @@ def train(data: dict, seed: int, frame_hue: bool) -> torch.nn.Module:
     return model.eval()
 
 
-def side_probability(model: torch.nn.Module, pairs: np.ndarray) -> np.ndarray:
+def probability(model: torch.nn.Module, pairs: np.ndarray) -> np.ndarray:
     with torch.no_grad():
         chunks = [model(_tensor(pairs[i : i + 512])) for i in range(0, len(pairs), 512)]
     return torch.sigmoid(torch.cat(chunks).squeeze(1)).numpy()
 
 
 def scores(tests: dict, models: list) -> dict:
-    """Per object and time bin, the share of frames whose grasp kind the probes get right
-    (pooled over the probe seeds), and the mean side probability on each object."""
+    """Per object and time bin, the share of frames whose label the probes get right (pooled
+    over the probe seeds)."""
     out = defaultdict(dict)
     for name, data in tests.items():
-        right = np.mean(
-            [(side_probability(m, data["pairs"]) > 0.5) == data["side"] for m in models], 0
-        )
+        right = np.mean([(probability(m, data["pairs"]) > 0.5) == data["label"] for m in models], 0)
         for obj in dict.fromkeys(data["object"]):
             here = data["object"] == obj
             out[obj]["all"] = float(right[here].mean())
@@ -148,9 +165,12 @@ def main() -> None:
     parser.add_argument("--test", type=Path, nargs="+", required=True, help="held-out stores")
     parser.add_argument("--out", type=Path, required=True, help="the figure (PNG)")
     parser.add_argument("--table", type=Path, required=True, help="the table (Markdown)")
+    parser.add_argument("--target", choices=("kind", "turn"), default="kind")
     args = parser.parse_args()
-    plain, hued = approach_pairs(args.plain), approach_pairs(args.object_hue)
-    tests = {path.stem: approach_pairs(path) for path in args.test}
+    plain, hued = (
+        for_target(approach_pairs(p), args.target) for p in (args.plain, args.object_hue)
+    )
+    tests = {p.stem: for_target(approach_pairs(p), args.target) for p in args.test}
     arms = {"plain": (plain, False), "frame hue": (plain, True), "object hue": (hued, False)}
     results, seconds = {}, {}
     for arm, (data, frame_hue) in arms.items():
@@ -159,10 +179,12 @@ def main() -> None:
         seconds[arm] = (time.perf_counter() - started) / len(SEEDS)
         results[arm] = scores(tests, models)
     objects = list(results["plain"])
+    what, frames = WHAT[args.target]
+    heading = what[0].upper() + what[1:]
     columns = ["all", *(f"{lo:g}-{hi:g} s" for lo, hi in BINS_S)]
     lines = [
-        f"Grasp kind read from two palm frames 0.2 s apart (64x48), {TRAIN_STEPS} probe steps, "
-        f"{len(SEEDS)} probe seeds pooled; share of approach frames right, in time before the "
+        f"{heading} read from two palm frames 0.2 s apart (64x48), {TRAIN_STEPS} probe "
+        f"steps, {len(SEEDS)} probe seeds pooled; share of {frames} right, in time before the "
         "expert's closing onset. Train: " + ", ".join(f"{a} {s:.0f} s" for a, s in seconds.items()),
         "",
         "| object | test | kind | " + " | ".join(f"{a}: {c}" for a in arms for c in columns) + " |",
@@ -196,10 +218,10 @@ def main() -> None:
         fontsize=7,
     )
     ax.axhline(50, color="grey", lw=0.8, ls=":")
-    ax.set_ylabel("approach frames with the grasp kind right (%)")
+    ax.set_ylabel(f"{frames} right (%)", fontsize=8)
     ax.set_title(
-        "Side or top grasp from two palm frames, probe trained on the 15 seen objects' demos: "
-        f"plain, whole-frame hue, object hue (pair lag {PAIR_LAG} steps)",
+        f"{heading} from two palm frames, probe trained on the 15 seen objects' "
+        f"demos: plain, whole-frame hue, object hue (pair lag {PAIR_LAG} steps)",
         fontsize=9,
     )
     ax.legend(fontsize=8, loc="lower left", ncols=3)
