@@ -19,7 +19,9 @@ scenes and the 5 unseen ones, per object and by time before closing. Two probe s
 
 `--target turn` asks the decision the policy acts on instead: which way the expert turns P/S
 (its command's sign), on the frames where it turns; that needs the grasp kind and the wrist's
-roll, which only the view tells (P/S has no encoder).
+roll, which only the view tells (P/S has no encoder). `--roll` gives the probe's head the
+camera's gravity direction too (privileged: the store's `camera_gravity`), an upper bound on
+what a roll estimator beside the policy could add.
 
     .venv/bin/python benchmarks/grasp_kind_probe.py --plain runs/reproduce-v33p/dataset.zarr \\
         --object-hue runs/reproduce-v34/dataset.zarr --test runs/probe/seen.zarr \\
@@ -44,6 +46,7 @@ from bench_observability import PAIR_LAG, PROBE_INPUTS, _probe, _tensor, frame_p
 from failure_modes import save_figure
 from tqdm import tqdm
 
+from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.device import CONTROL_PERIOD_S
 from hannes_imitation.sim.appearance import rotate_hue
@@ -69,7 +72,7 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
     """Every approach step's probe pair, with its episode's object, its label (side grasp) and
     how long before the expert's closing onset it is (s)."""
     store = DatasetStore(path)
-    frames, objects, side, before, episode, turn = [], [], [], [], [], []
+    frames, objects, side, before, episode, turn, gravity = [], [], [], [], [], [], []
     for e, label in enumerate(tqdm(store.labels, desc=f"read {path.name}", unit="demo")):
         start, stop = store.episode_bounds(e)
         hand = store.read("ref_move_hand", start, stop)
@@ -78,6 +81,7 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
         )
         images = store.read("image_in_hand", start, start + closing + 1)
         turn.append(store.read("ref_move_wrist_PS", start, start + len(images)).ravel())
+        gravity.append(store.read(GRAVITY_KEY, start, start + len(images)))
         frames.append(images)
         objects += [label["object"]] * len(images)
         side += [side_grasp(label["object"])] * len(images)
@@ -90,6 +94,7 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
         "side": np.array(side),
         "before_s": np.concatenate(before),
         "turn": np.concatenate(turn),
+        "gravity": np.concatenate(gravity).astype(np.float32),
     }
 
 
@@ -107,12 +112,31 @@ def hue_turned(pairs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.stack([rotate_hue(pair, rng.uniform(-0.5, 0.5)) for pair in pairs])
 
 
-def train(data: dict, seed: int, frame_hue: bool) -> torch.nn.Module:
+class Probe(torch.nn.Module):
+    """`bench_observability`'s probe CNN; with `roll` its head also gets the newest frame's
+    camera gravity direction (3 numbers)."""
+
+    def __init__(self, roll: bool):
+        super().__init__()
+        net = _probe()
+        self.roll = roll
+        self.trunk = net[:-1]
+        self.head = torch.nn.Linear(net[-1].in_features + 3, 1) if roll else net[-1]
+
+    def forward(self, images: torch.Tensor, gravity: torch.Tensor) -> torch.Tensor:
+        features = self.trunk(images)
+        if self.roll:
+            features = torch.cat([features, gravity], 1)
+        return self.head(features).squeeze(1)
+
+
+def train(data: dict, seed: int, frame_hue: bool, mirror: bool, roll: bool) -> torch.nn.Module:
     """The probe, `TRAIN_STEPS` batches of 64 with a cosine-decayed rate, both labels drawn
-    equally often (the store has about one side grasp in five)."""
+    equally often (the store has about one side grasp in five); `mirror`: half the batches
+    mirrored left to right (a mirrored view is the same grasp kind, but not the same turn)."""
     torch.manual_seed(seed)
     torch.set_num_threads(1)
-    model = _probe()
+    model = Probe(roll)
     optimiser = torch.optim.AdamW(model.parameters(), 2e-3, weight_decay=1e-4)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, TRAIN_STEPS)
     rng = np.random.default_rng(seed)
@@ -123,11 +147,11 @@ def train(data: dict, seed: int, frame_hue: bool) -> torch.nn.Module:
         if frame_hue:
             pairs = hue_turned(pairs, rng)
         images = _tensor(pairs)
-        if rng.random() < 0.5:  # mirrored views are the same grasp
+        if mirror and rng.random() < 0.5:
             images = images.flip(3)
         target = torch.from_numpy(data["label"][batch]).float()
         loss = torch.nn.functional.binary_cross_entropy_with_logits(
-            model(images).squeeze(1), target
+            model(images, torch.from_numpy(data["gravity"][batch])), target
         )
         optimiser.zero_grad()
         loss.backward()
@@ -136,10 +160,14 @@ def train(data: dict, seed: int, frame_hue: bool) -> torch.nn.Module:
     return model.eval()
 
 
-def probability(model: torch.nn.Module, pairs: np.ndarray) -> np.ndarray:
+def probability(model: torch.nn.Module, data: dict) -> np.ndarray:
+    pairs, gravity = data["pairs"], torch.from_numpy(data["gravity"])
     with torch.no_grad():
-        chunks = [model(_tensor(pairs[i : i + 512])) for i in range(0, len(pairs), 512)]
-    return torch.sigmoid(torch.cat(chunks).squeeze(1)).numpy()
+        chunks = [
+            model(_tensor(pairs[i : i + 512]), gravity[i : i + 512])
+            for i in range(0, len(pairs), 512)
+        ]
+    return torch.sigmoid(torch.cat(chunks)).numpy()
 
 
 def scores(tests: dict, models: list) -> dict:
@@ -147,7 +175,7 @@ def scores(tests: dict, models: list) -> dict:
     over the probe seeds)."""
     out = defaultdict(dict)
     for name, data in tests.items():
-        right = np.mean([(probability(m, data["pairs"]) > 0.5) == data["label"] for m in models], 0)
+        right = np.mean([(probability(m, data) > 0.5) == data["label"] for m in models], 0)
         for obj in dict.fromkeys(data["object"]):
             here = data["object"] == obj
             out[obj]["all"] = float(right[here].mean())
@@ -166,6 +194,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, required=True, help="the figure (PNG)")
     parser.add_argument("--table", type=Path, required=True, help="the table (Markdown)")
     parser.add_argument("--target", choices=("kind", "turn"), default="kind")
+    parser.add_argument("--roll", action="store_true", help="give the probe the camera's roll")
     args = parser.parse_args()
     plain, hued = (
         for_target(approach_pairs(p), args.target) for p in (args.plain, args.object_hue)
@@ -175,12 +204,15 @@ def main() -> None:
     results, seconds = {}, {}
     for arm, (data, frame_hue) in arms.items():
         started = time.perf_counter()
-        models = [train(data, seed, frame_hue) for seed in tqdm(SEEDS, desc=arm, unit="probe")]
+        models = [
+            train(data, seed, frame_hue, mirror=args.target == "kind", roll=args.roll)
+            for seed in tqdm(SEEDS, desc=arm, unit="probe")
+        ]
         seconds[arm] = (time.perf_counter() - started) / len(SEEDS)
         results[arm] = scores(tests, models)
     objects = list(results["plain"])
     what, frames = WHAT[args.target]
-    heading = what[0].upper() + what[1:]
+    heading = what[0].upper() + what[1:] + (", the camera's roll given," if args.roll else "")
     columns = ["all", *(f"{lo:g}-{hi:g} s" for lo, hi in BINS_S)]
     lines = [
         f"{heading} read from two palm frames 0.2 s apart (64x48), {TRAIN_STEPS} probe "
