@@ -16,6 +16,7 @@ from .evaluate import format_rate
 from .pipeline import load_report
 from .provenance import caption_figure, machine_label, policy_label
 from .tasks import SCENARIO_TITLE, SCENARIOS
+from .validate import GRAVITY_READERS
 
 # The paper's Tables II and III (successes out of 10 on the physical hand) and Table IV (%).
 PAPER_TABLE_II = {
@@ -136,7 +137,7 @@ def _validation(out: Path, docs_images: Path) -> list[str]:
 
 
 def _gravity_lines(report: dict, out: Path, docs_images: Path) -> list[str]:
-    """How well the auxiliary head reads the camera's gravity, where the policy has one."""
+    """How well the policy reads the camera's gravity, where it has a head or estimator for it."""
     table = report.get("gravity_error_deg")
     if not table:
         return []
@@ -145,8 +146,9 @@ def _gravity_lines(report: dict, out: Path, docs_images: Path) -> list[str]:
         for s in SCENARIOS
         if f"scenario/{s}" in table
     )
+    reader = report.get("gravity_reader", GRAVITY_READERS[False])
     lines = [
-        f"The auxiliary head (`gravity_loss_weight`) reads gravity's direction in the camera "
+        f"{reader[0].upper()}{reader[1:]} reads gravity's direction in the camera "
         f"frame from single frames of these episodes with a mean error of "
         f"{table['all']['mean']:.1f} degrees (90th percentile {table['all']['p90']:.1f}; one "
         f"constant direction, the training episodes' mean, scores "

@@ -164,10 +164,10 @@ class _Run:
                 raise HannesError("--dataset is required for a new run")
             self.config = config or PolicyConfig()
         self.store = DatasetStore(dataset)
-        if self.config.gravity_loss_weight > 0 and GRAVITY_KEY not in self.store.optional_keys:
+        if self.config.reads_gravity and GRAVITY_KEY not in self.store.optional_keys:
             raise HannesError(
-                f"gravity_loss_weight needs demonstrations that record {GRAVITY_KEY} (simulated "
-                f"ones, collected by this version); {dataset} has none"
+                f"gravity_loss_weight and roll_estimator need demonstrations that record "
+                f"{GRAVITY_KEY} (simulated ones, collected by this version); {dataset} has none"
             )
         identities = episode_identities(self.store)
         self.fingerprint = dataset_fingerprint(identities)
@@ -229,7 +229,7 @@ class _Run:
         from .data.windows import BatchWindows, WindowDataset
 
         c = self.config
-        gravity = c.gravity_loss_weight > 0
+        gravity = c.reads_gravity
         if self.frames is not None:
             data = BatchWindows(
                 self.frames,
@@ -355,7 +355,7 @@ def evaluate(policy, loader, device, seed: int, autocast) -> dict[str, float]:
             n += len(actions)
     errors = (error_sum / n).tolist()
     metrics = {"val_loss": loss_sum / n, "val_action_error": sum(errors) / len(errors)}
-    if policy.gravity_head is not None:
+    if policy.config.reads_gravity:
         metrics["val_gravity_error_deg"] = angle_sum / n
     metrics.update({f"val_action_error/{d.name}": e for d, e in zip(DOFS, errors, strict=True)})
     return metrics

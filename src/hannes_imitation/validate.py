@@ -27,6 +27,11 @@ from .train import SPLIT_FILE, resolve_device
 DOF_COLOURS = {"hand": "red", "wrist_FE": "green", "wrist_PS": "navy"}
 STATS = ("mean", "median", "p90", "max")
 EXAMPLE_EPISODES = 3
+#: what reads the camera's gravity in a policy, by whether it has the roll estimator
+GRAVITY_READERS = {
+    False: "the auxiliary head (`gravity_loss_weight`)",
+    True: "the roll estimator (`roll_estimator`)",
+}
 
 
 @dataclass
@@ -124,8 +129,8 @@ def encode_each_frame(policy, images: np.ndarray, device, batch_size: int):
 
 
 def predict_gravity(policy, store, episode: int, device, batch_size: int):
-    """The auxiliary head's gravity direction for every frame of an episode, and the recorded
-    one: two (T, 3) arrays in the camera frame."""
+    """The policy's gravity reading (head or estimator) for every frame of an episode, and
+    the recorded one: two (T, 3) arrays in the camera frame."""
     import torch
 
     data = store.episode(episode, (IMAGE_KEY, GRAVITY_KEY))
@@ -399,12 +404,13 @@ def validate(
         "rows": rows,
     }
     caption = f"{policy_label(str(checkpoint))}; {machine_label()}"
-    if policy.gravity_head is not None and GRAVITY_KEY in store.optional_keys:
+    if policy.config.reads_gravity and GRAVITY_KEY in store.optional_keys:
         gravity = {
             r.episode: predict_gravity(policy, store, r.episode, dev, batch_size) for r in results
         }
         constant = mean_direction(store, train_episodes or chosen)
         report["gravity_error_deg"] = gravity_table(results, gravity, constant)
+        report["gravity_reader"] = GRAVITY_READERS[policy.roll_estimator is not None]
         plot_gravity(results, gravity, out / "camera_gravity.png", caption)
     (out / "errors.json").write_text(json.dumps(report, indent=2))
     plot_error_distributions(results, out / "error_distributions", caption)

@@ -70,8 +70,16 @@ def test_the_plan_reproduces_the_diffusers_loop_and_its_noise_draws(sampler, ste
         {"vision_norm": "batch", "cond_predict_scale": False, "crop_shape": (28, 28)},
         {"prediction_type": "sample", "image_shape": (48, 64), "image_norm": "authors"},
         {"down_dims": (16, 32, 64), "horizon": 16, "action_steps": 8, "kernel_size": 5},
+        {"roll_estimator": True},
     ],
-    ids=["ddpm", "ddim", "batchnorm-nofilmscale-crop", "sample-48x64-authors", "3-levels-k5"],
+    ids=[
+        "ddpm",
+        "ddim",
+        "batchnorm-nofilmscale-crop",
+        "sample-48x64-authors",
+        "3-levels-k5",
+        "roll-estimator",
+    ],
 )
 def test_exact_mode_gives_the_eager_actions_for_the_same_generator(overrides):
     values = TINY.to_dict() | overrides

@@ -138,6 +138,23 @@ def test_user_errors_exit_2_with_one_line(exported, monkeypatch, capsys, tmp_pat
         onnx_export.DenoiserSession(root / "onnx" / "denoiser.onnx")
 
 
+def test_a_roll_estimator_is_in_the_encoder_graph(tmp_path):
+    """The exported per-frame encoding carries the estimator's reading, so ONNX Runtime's
+    actions are the eager policy's."""
+    from dataclasses import replace
+
+    policy = random_policy(replace(TINY, roll_estimator=True), seed=2)
+    onnx_export.export_onnx(policy, tmp_path / "onnx")
+    runner = OnnxPolicy(tmp_path / "onnx", threads=1)
+    images, encoders = observation(2, seed=4)
+    torch.testing.assert_close(
+        runner.features(images), policy.frame_features(images), atol=1e-4, rtol=1e-4
+    )
+    out = runner.predict(images, encoders, generator=torch.Generator().manual_seed(1)).chunk
+    ref = policy.predict(images, encoders, generator=torch.Generator().manual_seed(1)).chunk
+    assert normalized_gap(policy, out, ref) <= 5e-4
+
+
 def test_a_relative_hand_policys_graph_gives_device_units(tmp_path, monkeypatch):
     """`relative_hand_action`: the denoiser graph adds the hand's newest reading itself and
     keeps the hand within its range, so ONNX Runtime's chunk is the eager policy's, in device

@@ -217,10 +217,13 @@ def test_options_train_bf16_random_crop_batch_norm_ddim_strided_frames(store, tm
     assert runner.obs_stride == 3 and runner.model.cache_frames >= 4
 
 
-def test_the_gravity_target_is_learned_and_needs_a_store_that_records_it(store, tmp_path):
+@pytest.mark.parametrize(
+    "reader", [{"gravity_loss_weight": 1.0}, {"roll_estimator": True}], ids=["head", "estimator"]
+)
+def test_the_gravity_target_is_learned_and_needs_a_store_that_records_it(store, tmp_path, reader):
     from hannes_imitation.control.policies import DiffusionPolicyRunner, inference_model
 
-    config = PolicyConfig(**{**TINY.to_dict(), "epochs": 8, "gravity_loss_weight": 1.0})
+    config = PolicyConfig(**{**TINY.to_dict(), "epochs": 8, **reader})
     with pytest.raises(HannesError, match="camera_gravity"):
         train(store, tmp_path / "plain", config, progress=False)
     assert not (tmp_path / "plain").exists()
@@ -230,7 +233,9 @@ def test_the_gravity_target_is_learned_and_needs_a_store_that_records_it(store, 
     # a constant guess is off by 30 degrees on average over the tiny store's +-60 degree rolls
     assert errors[-1] < 0.6 * errors[0] and errors[-1] < 27, errors
     policy = load_policy(tmp_path / "run" / BEST)
-    assert policy.gravity_head is not None  # saved and loaded; inference does not use it
+    # saved and loaded; inference uses the estimator's reading, not the head's
+    assert (policy.gravity_head is not None) == ("gravity_loss_weight" in reader)
+    assert (policy.roll_estimator is not None) == ("roll_estimator" in reader)
     report = validate(tmp_path / "run" / LAST, recorded, tmp_path / "validate", episodes="all")
     table = report["gravity_error_deg"]
     # every frame, also the last ones no training window observes (the brightest, most rolled)
@@ -241,7 +246,7 @@ def test_the_gravity_target_is_learned_and_needs_a_store_that_records_it(store, 
     assert "camera gravity read from the frames" in format_summary(report)
     runner = DiffusionPolicyRunner(inference_model(policy, "exact"))
     assert runner.obs_stride == config.obs_stride
-    paper = replace(config, gravity_loss_weight=0.0, epochs=1)
+    paper = replace(config, gravity_loss_weight=0.0, roll_estimator=False, epochs=1)
     plain = train(store, tmp_path / "paper", paper, progress=False)
     assert "val_gravity_error_deg" not in plain.history[0]
 

@@ -51,6 +51,11 @@ class PolicyConfig:
     # added to the denoising loss. It asks the encoder to read the camera's roll, which the
     # device has no encoder for.
     gravity_loss_weight: float = 0.0
+    # True (none in the paper): a small CNN of its own (`roll_estimator`) regresses the same
+    # privileged direction from each observed frame, and the denoiser receives its reading
+    # (detached) beside the image features: the roll given to the wrist's decision without
+    # asking the ResNet's features for it.
+    roll_estimator: bool = False
     # False: the encoder readings are masked out of the observation (the policy sees images
     # alone), the ablation that tests for causal confusion from the hand's own encoder.
     encoder_inputs: bool = True
@@ -136,6 +141,8 @@ class PolicyConfig:
             p.append("colour_jitter must be in [0, 1] and hue_jitter in [0, 0.5] (of a turn)")
         if not self.gravity_loss_weight >= 0.0:
             p.append("gravity_loss_weight must be at least 0")
+        if self.roll_estimator and self.gravity_loss_weight > 0:
+            p.append("roll_estimator and gravity_loss_weight both read the roll: choose one")
         if self.num_inference_steps > self.num_train_timesteps:
             p.append("num_inference_steps must not exceed num_train_timesteps")
         if self.sampler == "ddpm" and self.num_inference_steps != self.num_train_timesteps:
@@ -179,6 +186,12 @@ class PolicyConfig:
     def executed_slice(self) -> slice:
         """Indices of the executed actions within a predicted chunk (To-1 .. To-1+Ta)."""
         return slice(self.obs_steps - 1, self.obs_steps - 1 + self.action_steps)
+
+    @property
+    def reads_gravity(self) -> bool:
+        """Whether training needs the store's camera gravity: an auxiliary head or the roll
+        estimator reads it."""
+        return self.gravity_loss_weight > 0 or self.roll_estimator
 
     def to_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self)))

@@ -19,6 +19,7 @@ from ..device import DOFS, ENCODED_DOFS, HAND
 from .augment import ColourJitter
 from .config import PolicyConfig
 from .normalizer import PolicyNormalizer
+from .roll_estimator import GRAVITY_DIM, RollEstimator
 from .unet import ConditionalUnet1D
 from .vision import FEATURE_DIM, ImageEncoder, unit_float
 
@@ -74,7 +75,10 @@ class DiffusionPolicy(nn.Module):
             config.vision_backbone,
         )
         self.colour_jitter = ColourJitter(config.colour_jitter, config.hue_jitter)
-        self.obs_feature_dim = FEATURE_DIM + len(ENCODED_DOFS)
+        self.roll_estimator = RollEstimator(config.image_shape) if config.roll_estimator else None
+        #: per frame: the image features, then with the roll estimator its gravity direction
+        self.frame_feature_dim = FEATURE_DIM + (GRAVITY_DIM if config.roll_estimator else 0)
+        self.obs_feature_dim = self.frame_feature_dim + len(ENCODED_DOFS)
         self.unet = ConditionalUnet1D(
             input_dim=len(DOFS),
             global_cond_dim=self.obs_feature_dim * config.obs_steps,
@@ -103,13 +107,27 @@ class DiffusionPolicy(nn.Module):
         return dof is not HAND or self.config.hand_encoder_input
 
     def global_condition(self, images: torch.Tensor, encoders: torch.Tensor) -> torch.Tensor:
-        """Per step: 512 image features then the normalized encoders; steps concatenated."""
+        """Per step: the frame's features (`frame_feature_dim`) then the normalized encoders;
+        steps concatenated."""
         return self._condition(self.frame_features(images), encoders)
 
     def frame_features(self, images: torch.Tensor) -> torch.Tensor:
-        """(B, To, 512) features of each observed frame."""
+        """(B, To, frame_feature_dim) features of each observed frame."""
         b, to = images.shape[:2]
-        return self.vision(images.flatten(0, 1)).reshape(b, to, FEATURE_DIM)
+        return self.encode_frames(images.flatten(0, 1)).reshape(b, to, self.frame_feature_dim)
+
+    def encode_frames(self, frames: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) frames -> (N, frame_feature_dim): what every inference path caches."""
+        return self._encode_frames(frames)[0]
+
+    def _encode_frames(self, frames: torch.Tensor):
+        """The features, and the roll estimator's reading with its gradient (None without
+        one); the features carry the reading detached, so the denoiser's loss leaves it."""
+        features = self.vision(frames)
+        if self.roll_estimator is None:
+            return features, None
+        gravity = self.roll_estimator(frames)
+        return torch.cat((features, gravity.detach().to(features)), dim=-1), gravity
 
     def _condition(self, features: torch.Tensor, encoders: torch.Tensor) -> torch.Tensor:
         scale, offset = self.encoder_affine(encoders.float())
@@ -117,7 +135,10 @@ class DiffusionPolicy(nn.Module):
         return torch.cat((features, lowdim), dim=-1).reshape(len(features), -1)
 
     def predicted_gravity(self, features: torch.Tensor) -> torch.Tensor:
-        """The auxiliary head's unit gravity direction in the camera frame, per frame."""
+        """The unit gravity direction in the camera frame, per frame of `frame_features`: the
+        roll estimator's reading they carry, or the auxiliary head's."""
+        if self.roll_estimator is not None:
+            return features[..., FEATURE_DIM:].float()
         return F.normalize(self.gravity_head(features).float(), dim=-1)
 
     def loss(
@@ -130,16 +151,20 @@ class DiffusionPolicy(nn.Module):
         """Mean squared error of the denoiser's target over the whole (horizon, 3) chunk, for
         `noisings_per_sample` noisings of each chunk under one encoding of its observation.
         In training mode the images are colour-jittered first, when the config asks for it.
-        Given the observed frames' gravity (B, To, 3) and a head for it, the auxiliary error,
-        weighted, is added."""
+        Given the observed frames' gravity (B, To, 3), the auxiliary head's error, weighted,
+        or the roll estimator's is added."""
         if self.colour_jitter.active:
             images = self.colour_jitter(unit_float(images))
-        features = self.frame_features(images)
+        b, to = images.shape[:2]
+        features, estimated = self._encode_frames(images.flatten(0, 1))
+        features = features.reshape(b, to, self.frame_feature_dim)
         cond = self._condition(features, encoders)
         auxiliary = 0.0
         if gravity is not None and self.gravity_head is not None:
             error = F.mse_loss(self.gravity_head(features).float(), gravity.float())
             auxiliary = self.config.gravity_loss_weight * error
+        if gravity is not None and estimated is not None:
+            auxiliary = F.mse_loss(estimated, gravity.flatten(0, 1).float())
         clean = self.normalizer.action.normalize(
             anchor_hand(actions.float(), encoders, self.config, -1)
         )

@@ -41,8 +41,8 @@ from .fused_denoiser import FusedDenoiser
 from .native_denoiser import NativeDenoiser, native_available
 from .onnx_denoiser import denoiser_session, onnx_available
 from .packed_encoder import PackedEncoder
+from .roll_estimator import RollEstimator
 from .sampler import SamplerPlan, draw_noise, sampler_plan
-from .vision import FEATURE_DIM
 
 MODES = ("exact", "fast")
 #: Where the sampling loop runs. "auto": on a CPU "native" (C++, built once with the system's
@@ -134,13 +134,13 @@ class FeatureCachingPolicy:
             self._cache.clear()
 
     def features(self, images, frame_keys: Sequence[Hashable] | None = None) -> torch.Tensor:
-        """(B, To, 512) features of an observation. With `frame_keys` (batch 1, one key per
-        frame), frames observed before under the same key come from the cache, the others are
-        encoded (together) and kept."""
+        """(B, To, frame_feature_dim) features of an observation. With `frame_keys` (batch 1,
+        one key per frame), frames observed before under the same key come from the cache, the
+        others are encoded (together) and kept."""
         frames = as_observation_frames(images)
         b, to = frames.shape[:2]
         if frame_keys is None:
-            return self.encode(frames.flatten(0, 1)).reshape(b, to, FEATURE_DIM)
+            return self.encode(frames.flatten(0, 1)).reshape(b, to, -1)
         if b != 1 or len(frame_keys) != to:
             raise HannesError(f"frame_keys needs batch 1 and one key per frame ({to})")
         with self._lock:
@@ -221,6 +221,8 @@ class FastPolicy(FeatureCachingPolicy):
         if self.device.type == "cuda" and mode == "fast" and not torch.cuda.is_bf16_supported():
             dtype = torch.float16
         self.encoder = PackedEncoder(policy.vision, dtype, self.device)
+        if policy.roll_estimator is not None:
+            self.encoder = WithRollReading(self.encoder, policy.roll_estimator)
         zero = torch.zeros((), dtype=torch.float32)
         scale, offset = policy.encoder_affine(zero)
         self._enc_scale, self._enc_offset = scale.to(self.device), offset.to(self.device)
@@ -240,12 +242,12 @@ class FastPolicy(FeatureCachingPolicy):
             self._session = denoiser_session(policy, self.plan)
 
     def encode(self, frames) -> torch.Tensor:
-        """(N, 3, H, W) or (N, H, W, 3) uint8 frames -> (N, 512) fp32 features."""
+        """(N, 3, H, W) or (N, H, W, 3) uint8 frames -> (N, frame_feature_dim) fp32 features."""
         with torch.inference_mode():
             return self._encode(as_frames(frames).to(self.device, non_blocking=True))
 
     def condition(self, features: torch.Tensor, encoders) -> torch.Tensor:
-        """(B, To, 512) features and (B, To, 2) encoder ticks -> (B, cond_dim), as
+        """(B, To, frame_feature_dim) features and (B, To, 2) encoder ticks -> (B, cond_dim), as
         `DiffusionPolicy.global_condition` computes it."""
         encoders = as_encoders(encoders).to(self.device)
         lowdim = encoders * self._enc_scale + self._enc_offset
@@ -263,6 +265,19 @@ class FastPolicy(FeatureCachingPolicy):
             return self._session(features, encoders, noise)
         chunk = self.sample(self.condition(features, encoders), noise=noise)
         return anchor_hand((chunk - self._act_offset) / self._act_scale, encoders, self.config)
+
+
+class WithRollReading:
+    """The packed encoder's features, then the roll estimator's reading: what
+    `DiffusionPolicy.encode_frames` gives. The estimator runs eager in fp32 (a few small
+    convolutions beside the ResNet)."""
+
+    def __init__(self, encoder: PackedEncoder, estimator: RollEstimator):
+        self.encoder = encoder
+        self.estimator = estimator.eval()
+
+    def __call__(self, frames: torch.Tensor) -> torch.Tensor:
+        return torch.cat((self.encoder(frames), self.estimator(frames)), dim=-1)
 
 
 def loop_backend(denoiser: str, device: torch.device) -> str:

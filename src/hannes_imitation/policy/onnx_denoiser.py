@@ -27,7 +27,6 @@ from .cache import cache_dir
 from .diffusion import DiffusionPolicy, anchor_hand
 from .fused_denoiser import FusedDenoiser
 from .sampler import SamplerPlan
-from .vision import FEATURE_DIM
 
 OPSET = 18
 #: The export format's version (`onnx_export` writes it into onnx_policy.json); part of a
@@ -119,7 +118,7 @@ def export_denoiser(policy: DiffusionPolicy, plan: SamplerPlan, path: str | Path
         export_graph(
             DenoiserGraph(policy, plan).eval(),
             (
-                torch.zeros((2, config.obs_steps, FEATURE_DIM)),
+                torch.zeros((2, config.obs_steps, policy.frame_feature_dim)),
                 torch.zeros((2, config.obs_steps, 2)),
                 torch.zeros((plan.noise_draws, 2, config.horizon, 3)),
             ),

@@ -50,14 +50,19 @@ FORMAT = "hannes-imitation-onnx"
 
 
 class EncoderGraph(nn.Module):
-    """The policy's ImageEncoder (preprocessing and ResNet-18), uint8 frames in."""
+    """The policy's per-frame encoding (preprocessing and ResNet-18, then the roll
+    estimator's reading where it has one), uint8 frames in."""
 
     def __init__(self, policy: DiffusionPolicy):
         super().__init__()
         self.vision = policy.vision
+        self.roll_estimator = policy.roll_estimator
 
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        return self.vision(frames)
+        features = self.vision(frames)
+        if self.roll_estimator is None:
+            return features
+        return torch.cat((features, self.roll_estimator(frames)), dim=-1)
 
 
 def export_onnx(
