@@ -333,8 +333,9 @@ def _to(batch: dict, device) -> tuple:
 
 def evaluate(policy, loader, device, seed: int, autocast) -> dict[str, float]:
     """Validation noise-prediction loss (the auxiliary target left out, so runs with and without
-    it compare) and mean |error| of sampled chunks per DoF (units); with the auxiliary head,
-    the mean angle between its gravity direction and the true one (degrees)."""
+    it compare) and mean |error| of sampled chunks per DoF (units); with a gravity reader (the
+    auxiliary head or the roll estimator), the mean angle between its gravity direction and the
+    true one (degrees)."""
     import torch
 
     policy.eval()
@@ -348,7 +349,7 @@ def evaluate(policy, loader, device, seed: int, autocast) -> dict[str, float]:
                 loss_sum += policy.loss(images, encoders, actions).item() * len(actions)
                 chunk = policy.predict(images, encoders, generator).chunk
                 if gravity is not None:
-                    predicted = policy.predicted_gravity(policy.frame_features(images))
+                    predicted = policy.read_gravity(images)
                     cosine = (predicted * gravity).sum(-1).clamp(-1.0, 1.0)
                     angle_sum += torch.rad2deg(torch.arccos(cosine)).mean(1).sum().item()
             error_sum += (chunk.float() - actions).abs().mean(1).sum(0).cpu()

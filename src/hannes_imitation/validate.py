@@ -114,30 +114,31 @@ def predict_episode(policy, store, episode: int, generator, device, batch_size: 
     return newest, predicted, recorded
 
 
-def encode_each_frame(policy, images: np.ndarray, device, batch_size: int):
-    """(T, 512) features of (T, H, W, 3) uint8 frames, each encoded on its own (no frame
-    history): what a per-frame gravity head or probe reads."""
+def each_frame(read, images: np.ndarray, device, batch_size: int):
+    """`read` ((N, 1, 3, H, W) observations -> (N, 1, D)) of (T, H, W, 3) uint8 frames, each
+    on its own (no frame history), in batches: (T, D)."""
     import torch
 
     frames = torch.from_numpy(images).permute(0, 3, 1, 2)
-    features = []
+    out = []
     with torch.no_grad():
         for lo in range(0, len(frames), batch_size):
-            batch = frames[lo : lo + batch_size, None].to(device)
-            features.append(policy.frame_features(batch)[:, 0])
-    return torch.cat(features)
+            out.append(read(frames[lo : lo + batch_size, None].to(device))[:, 0])
+    return torch.cat(out)
+
+
+def encode_each_frame(policy, images: np.ndarray, device, batch_size: int):
+    """(T, frame_feature_dim) features of (T, H, W, 3) uint8 frames, each encoded on its own:
+    what a per-frame probe reads."""
+    return each_frame(policy.frame_features, images, device, batch_size)
 
 
 def predict_gravity(policy, store, episode: int, device, batch_size: int):
     """The policy's gravity reading (head or estimator) for every frame of an episode, and
     the recorded one: two (T, 3) arrays in the camera frame."""
-    import torch
-
     data = store.episode(episode, (IMAGE_KEY, GRAVITY_KEY))
-    features = encode_each_frame(policy, data[IMAGE_KEY], device, batch_size)
-    with torch.no_grad():
-        predicted = policy.predicted_gravity(features).cpu().numpy()
-    return predicted, data[GRAVITY_KEY]
+    predicted = each_frame(policy.read_gravity, data[IMAGE_KEY], device, batch_size)
+    return predicted.cpu().numpy(), data[GRAVITY_KEY]
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:

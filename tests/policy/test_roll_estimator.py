@@ -34,7 +34,7 @@ def test_the_condition_carries_the_estimators_reading_beside_the_image_features(
     assert features.shape == (2, 2, FEATURE_DIM + 3) and policy.frame_feature_dim == FEATURE_DIM + 3
     reading = policy.roll_estimator(images.flatten(0, 1)).reshape(2, 2, 3)
     torch.testing.assert_close(features[..., FEATURE_DIM:], reading)
-    torch.testing.assert_close(policy.predicted_gravity(features), reading)
+    torch.testing.assert_close(policy.read_gravity(images), reading)
     cond = policy.global_condition(images, encoders)
     assert cond.shape == (2, 2 * (FEATURE_DIM + 3 + 2))
 

@@ -134,12 +134,16 @@ class DiffusionPolicy(nn.Module):
         lowdim = encoders.float() * scale + offset
         return torch.cat((features, lowdim), dim=-1).reshape(len(features), -1)
 
-    def predicted_gravity(self, features: torch.Tensor) -> torch.Tensor:
-        """The unit gravity direction in the camera frame, per frame of `frame_features`: the
-        roll estimator's reading they carry, or the auxiliary head's."""
+    def read_gravity(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, To, 3) unit gravity direction in the camera frame per observed frame: the roll
+        estimator's reading (the ResNet not run), or the auxiliary head's on the features."""
+        b, to = images.shape[:2]
+        frames = images.flatten(0, 1)
         if self.roll_estimator is not None:
-            return features[..., FEATURE_DIM:].float()
-        return F.normalize(self.gravity_head(features).float(), dim=-1)
+            gravity = self.roll_estimator(frames)
+        else:
+            gravity = F.normalize(self.gravity_head(self.vision(frames)).float(), dim=-1)
+        return gravity.reshape(b, to, GRAVITY_DIM)
 
     def loss(
         self,
