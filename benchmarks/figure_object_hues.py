@@ -39,9 +39,12 @@ STEPS_BEFORE_CLOSING = round(1.0 / CONTROL_PERIOD_S)  # 1 s
 CLOSING_UNITS = 5.0  # the expert's hand command past this: closing has started
 
 
-def frames(scenario: str, object_name: str, seed: int, hue: float) -> list:
-    """The policy's palm frames of an expert trial up to the expert's closing onset."""
-    sim = GraspSim(scenario, object_name, seed, object_hue=hue)
+def frames(
+    scenario: str, object_name: str, seed: int, hue: float = 0.0, objects: dict | None = None
+) -> list:
+    """The policy's palm frames of an expert trial up to the expert's closing onset
+    (`objects`: the object's spec by name, e.g. height-swapped)."""
+    sim = GraspSim(scenario, object_name, seed, object_hue=hue, objects=objects)
     expert = ScriptedExpert.for_trial(sim, seed)
     observation, shown = sim.observe(), []
     while not sim.done:
@@ -52,6 +55,20 @@ def frames(scenario: str, object_name: str, seed: int, hue: float) -> list:
         observation = sim.step(command)
     sim.close()
     return shown
+
+
+def show_image(ax, image) -> None:
+    """One frame in a grid of frames: no axes."""
+    ax.imshow(image)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def save_grid(fig, title: str, out: Path) -> None:
+    """The grid of frames with its title, written to `out`."""
+    fig.suptitle(title, fontsize=9)
+    save_figure(fig, out)
+    print(out)
 
 
 def main() -> None:
@@ -67,20 +84,17 @@ def main() -> None:
         for column, hue in enumerate(TURNS):
             shown = frames(scenario, name, seed, hue)
             ax = axes[row, column]
-            ax.imshow(shown[max(len(shown) - STEPS_BEFORE_CLOSING, 0)])
-            ax.set_xticks([])
-            ax.set_yticks([])
+            show_image(ax, shown[max(len(shown) - STEPS_BEFORE_CLOSING, 0)])
             if row == 0:
                 ax.set_title(f"hue {hue:+.2f} turn" if hue else "own colours", fontsize=8)
             if column == 0:
                 ax.set_ylabel(f"{name}\n({scenario})", fontsize=7)
-    fig.suptitle(
+    save_grid(
+        fig,
         "--object-hue-jitter: the same demonstration with the object's colours turned "
         "(palm frames 1 s before closing)",
-        fontsize=9,
+        args.out,
     )
-    save_figure(fig, args.out)
-    print(args.out)
 
 
 if __name__ == "__main__":

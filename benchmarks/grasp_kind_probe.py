@@ -6,13 +6,18 @@ white-and-yellow, while the yellow power drill, pear and tennis ball are taken f
 new yellow bottle (the mustard bottle, a side grasp) may look like a top grasp. This trains the
 small probe CNN of `bench_observability.py` (two frames 0.2 s apart at 64x48, as the policy sees
 them) to tell the grasp kind (`sim.grasp.taken_from_side`) from the approach frames of expert
-demonstrations (from the start of the trial to the expert's closing onset), in three arms:
+demonstrations (from the start of the trial to the expert's closing onset), in these arms:
 
 - `plain`: a store of the 15 objects in their own colours;
 - `frame hue`: the same store, each training pair's hue turned at random, whole frame
-  (`appearance.rotate_hue`; as the policy's colour jitter with hue 0.5 does);
+  (`appearance.rotate_hue`; as the policy's colour jitter with hue 0.5 does; `--no-frame-hue`
+  leaves it out);
 - `object hue`: a store of the same demonstrations collected with `--object-hue-jitter 0.5`
-  (only the object's colours turned; the scene as it was).
+  (only the object's colours turned; the scene as it was), where `--object-hue` gives it;
+- `height swap` and `height swap + hue`: the same collected with `--height-swap 0.5` (half the
+  flat-bottomed objects' demos with the object stretched or squashed across the side-grasp
+  height), without and with `--object-hue-jitter 0.5`, where `--height-swap` and
+  `--height-swap-hue` give them.
 
 and tests each on held-out demonstrations in their own colours: the 15 seen objects in new
 scenes and the 5 unseen ones, per object and by time before closing. Two probe seeds per arm.
@@ -68,6 +73,13 @@ def side_grasp(object_name: str) -> bool:
     return taken_from_side(get_object(object_name).half_extents())
 
 
+def demo_side_grasp(label: dict) -> bool:
+    """The grasp kind of one demo: its object's, or that of the height a height swap gave it."""
+    if "object_height_m" in label:
+        return taken_from_side((0.0, 0.0, label["object_height_m"] / 2))
+    return side_grasp(label["object"])
+
+
 def approach_pairs(path: Path) -> dict[str, np.ndarray]:
     """Every approach step's probe pair, with its episode's object, its label (side grasp) and
     how long before the expert's closing onset it is (s)."""
@@ -84,7 +96,7 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
         gravity.append(store.read(GRAVITY_KEY, start, start + len(images)))
         frames.append(images)
         objects += [label["object"]] * len(images)
-        side += [side_grasp(label["object"])] * len(images)
+        side += [demo_side_grasp(label)] * len(images)
         before.append((closing - np.arange(len(images))) * CONTROL_PERIOD_S)
         episode += [e] * len(images)
     episode = np.array(episode)
@@ -189,18 +201,28 @@ def scores(tests: dict, models: list) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--plain", type=Path, required=True, help="the 15 objects' store")
-    parser.add_argument("--object-hue", type=Path, required=True, help="... collected with hues")
+    parser.add_argument("--object-hue", type=Path, help="... collected with hues")
+    parser.add_argument("--height-swap", type=Path, help="... collected with height swaps")
+    parser.add_argument("--height-swap-hue", type=Path, help="... with height swaps and hues")
+    parser.add_argument("--no-frame-hue", action="store_true", help="leave out the frame hue arm")
     parser.add_argument("--test", type=Path, nargs="+", required=True, help="held-out stores")
     parser.add_argument("--out", type=Path, required=True, help="the figure (PNG)")
     parser.add_argument("--table", type=Path, required=True, help="the table (Markdown)")
     parser.add_argument("--target", choices=("kind", "turn"), default="kind")
     parser.add_argument("--roll", action="store_true", help="give the probe the camera's roll")
     args = parser.parse_args()
-    plain, hued = (
-        for_target(approach_pairs(p), args.target) for p in (args.plain, args.object_hue)
-    )
+    plain = for_target(approach_pairs(args.plain), args.target)
     tests = {p.stem: for_target(approach_pairs(p), args.target) for p in args.test}
-    arms = {"plain": (plain, False), "frame hue": (plain, True), "object hue": (hued, False)}
+    arms = {"plain": (plain, False)}
+    if not args.no_frame_hue:
+        arms["frame hue"] = (plain, True)
+    for arm, store in (
+        ("object hue", args.object_hue),
+        ("height swap", args.height_swap),
+        ("height swap + hue", args.height_swap_hue),
+    ):
+        if store:
+            arms[arm] = (for_target(approach_pairs(store), args.target), False)
     results, seconds = {}, {}
     for arm, (data, frame_hue) in arms.items():
         started = time.perf_counter()
@@ -241,7 +263,10 @@ def main() -> None:
     x = np.arange(len(objects))
     for i, arm in enumerate(arms):
         ax.bar(
-            x + (i - 1) * width, [100 * results[arm][o]["all"] for o in objects], width, label=arm
+            x + (i - (len(arms) - 1) / 2) * width,
+            [100 * results[arm][o]["all"] for o in objects],
+            width,
+            label=arm,
         )
     ax.set_xticks(
         x,
@@ -252,8 +277,8 @@ def main() -> None:
     ax.axhline(50, color="grey", lw=0.8, ls=":")
     ax.set_ylabel(f"{frames} right (%)", fontsize=8)
     ax.set_title(
-        f"{heading} from two palm frames, probe trained on the 15 seen objects' "
-        f"demos: plain, whole-frame hue, object hue (pair lag {PAIR_LAG} steps)",
+        f"{heading} from two palm frames (pair lag {PAIR_LAG} steps),\nprobe trained on "
+        f"the 15 seen objects' demos: {', '.join(arms)}",
         fontsize=9,
     )
     ax.legend(fontsize=8, loc="lower left", ncols=3)

@@ -45,6 +45,8 @@ class Plan:
     perturb_hand: float = 0.0
     # demos' object colours turned by up to this share of the hue circle (0: their own colours)
     object_hue_jitter: float = 0.0
+    # share of the flat-bottomed objects' demos given the other grasp's height (`height_swap.py`)
+    height_swap: float = 0.0
     # random primitives (`sim/random_objects.py`) whose expert demos join the training store,
     # `shape_demos` per shape and scenario: more shapes than the paper's 15 to learn closing from
     random_shapes: int = 0
@@ -237,6 +239,7 @@ def _collection_options(plan: Plan) -> dict:
         "perturb_wrist": plan.perturb_wrist,
         "perturb_hand": plan.perturb_hand,
         "object_hue_jitter": plan.object_hue_jitter,
+        "height_swap": plan.height_swap,
     }
 
 

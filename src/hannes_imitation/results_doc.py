@@ -374,6 +374,11 @@ def _design(plan: dict) -> str:
             f"{plan['object_hue_jitter']:g} of the hue circle (training only: the trials below "
             "show every object in its own colours)"
         )
+    if plan.get("height_swap"):
+        recovery += (
+            f"; {round(100 * plan['height_swap'])} % of the flat-bottomed objects' demonstrations "
+            "with the object stretched or squashed across the side-grasp height (training only)"
+        )
     joined = []
     drawn = []
     if plan.get("random_shapes"):

@@ -106,6 +106,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         training_objects_file=str(extra),
         training_object_demos=2,
         object_hue_jitter=0.5,  # every training collection gets it, the evaluations do not
+        height_swap=1.0,  # ... as does the height swap: the soap is a box, the apple is round
         overrides=(*TINY.overrides, "gravity_loss_weight=1.0"),  # the join keeps the gravity
     )
     run_pipeline(plan, out)
@@ -121,6 +122,8 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
     assert training.n_episodes == paper.n_episodes + shapes.n_episodes + objects.n_episodes
     assert training.optional_keys == (GRAVITY_KEY,)
     assert all(0 < abs(label["object_hue"]) <= 0.5 for label in training.labels)
+    assert not any("object_height_m" in label for label in paper.labels)
+    assert all(label["object_height_m"] >= 0.12 for label in objects.labels)  # stood up
     assert [label["object"] for label in training.labels[: paper.n_episodes]] == ["013_apple"] * 3
     assert json.loads((out / "run" / "run.json").read_text())["dataset"].endswith("training.zarr")
     trials = json.loads((out / "policy_seen" / "results.json").read_text())["trials"]
@@ -134,6 +137,7 @@ def test_random_shapes_and_training_objects_join_the_training_store_not_the_eval
         in text
     )
     assert "object colours turned by up to 0.5 of the hue circle (training only" in text
+    assert "100 % of the flat-bottomed objects' demonstrations with the object stretched" in text
     assert "reads gravity's direction in the camera frame from single frames" in text
     assert (tmp_path / "docs" / "images" / "results_camera_gravity.png").exists()
     written = json.loads((out / "random_objects.json").read_text())

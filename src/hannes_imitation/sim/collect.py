@@ -10,7 +10,10 @@ store appears at its path only when the collection is complete. With `perturb_wr
 `perturb_hand` > 0 that share of the demos disturbs the wrist, or keeps the hand open, for a
 moment while recording the expert's commands (`perturbation.py`). With `object_hue_jitter` > 0
 every demo's object wears its colours turned by a random share of the hue circle (drawn per
-demo, up to that many turns either way), so that its colour no longer tells the grasp.
+demo, up to that many turns either way), so that its colour no longer tells the grasp. With
+`height_swap` > 0 that share of the demos of flat-bottomed objects gets the object stretched or
+squashed across the side-grasp height (`height_swap.py`), so that its height, not what it is,
+tells the grasp.
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ from ..errors import HannesError
 from ..tasks import STORED_SCENARIO
 from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
-from .objects import ObjectSpec, load_objects_file
+from .height_swap import draw_swap_height, stretched
+from .objects import ObjectSpec, get_object, load_objects_file
 from .perturbation import HandDelay, WristPerturbation, executed
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
@@ -59,6 +63,7 @@ class Demo:
     camera_gravity: np.ndarray | None = None  # (T, 3) privileged, an auxiliary training target
     perturbations: tuple[WristPerturbation | HandDelay, ...] = ()
     object_hue: float = 0.0  # turns of the hue circle the object's colours were given
+    object_height_m: float | None = None  # the height a height swap gave the object
 
     def label(self) -> dict:
         label = {
@@ -73,6 +78,8 @@ class Demo:
             label[perturbation.LABEL] = perturbation.label()
         if self.object_hue:
             label["object_hue"] = round(self.object_hue, 6)
+        if self.object_height_m is not None:
+            label["object_height_m"] = round(self.object_height_m, 4)
         return label
 
     def episode(self) -> dict[str, np.ndarray]:
@@ -100,22 +107,28 @@ def run_demo(
     perturb_wrist: float = 0.0,
     perturb_hand: float = 0.0,
     object_hue_jitter: float = 0.0,
+    height_swap: float = 0.0,
 ) -> Demo:
     """One expert demonstration, recorded at the control rate. With probability `perturb_wrist`
     the wrist is disturbed once, with probability `perturb_hand` the hand is kept open for a
     while after the expert closes it; the store keeps the expert's commands. The draws come
     from seed + 3, the wrist's first, so demos drawn unperturbed stay those of no perturbation
     and a wrist-only collection stays the same when the hand's share is added. The object's hue
-    turn comes from seed + 5, so the scene, the expert and the perturbations are those of the
-    demo with its own colours."""
+    turn comes from seed + 5 and the height swap from seed + 6, so the scene, the expert and the
+    perturbations are those of the demo with its own object (the plan follows its height)."""
     seed = episode_seed(base_seed, scenario, object_name, index)
     hue = np.random.default_rng(seed + 5).uniform(-1, 1) * object_hue_jitter
+    objects = file_objects(objects_file)
+    obj = objects.get(object_name) or get_object(object_name)
+    height = draw_swap_height(obj, np.random.default_rng(seed + 6), height_swap)
+    if height is not None:
+        objects = {**objects, object_name: stretched(obj, height)}
     sim = GraspSim(
         scenario,
         object_name,
         seed,
         raw_frames=raw,
-        objects=file_objects(objects_file),
+        objects=objects,
         object_hue=hue,
     )
     expert = ScriptedExpert.for_trial(sim, seed)
@@ -160,6 +173,7 @@ def run_demo(
         np.stack(gravity),
         tuple(perturbations),
         hue,
+        height,
     )
 
 
@@ -211,14 +225,19 @@ def collect(
     perturb_wrist: float = 0.0,
     perturb_hand: float = 0.0,
     object_hue_jitter: float = 0.0,
+    height_swap: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
     if episodes_per_object < 1:
         raise HannesError("--episodes-per-object must be at least 1")
-    for name, share in (("wrist", perturb_wrist), ("hand", perturb_hand)):
+    for option, share in (
+        ("--perturb-wrist", perturb_wrist),
+        ("--perturb-hand", perturb_hand),
+        ("--height-swap", height_swap),
+    ):
         if not 0.0 <= share <= 1.0:
-            raise HannesError(f"--perturb-{name} is a share of the demos, 0..1, got {share}")
+            raise HannesError(f"{option} is a share of the demos, 0..1, got {share}")
     if not 0.0 <= object_hue_jitter <= 0.5:
         raise HannesError(
             f"--object-hue-jitter is turns of the hue circle, 0..0.5, got {object_hue_jitter}"
@@ -237,6 +256,7 @@ def collect(
             perturb_wrist,
             perturb_hand,
             object_hue_jitter,
+            height_swap,
         )
         for s in scenarios
         for o in objects

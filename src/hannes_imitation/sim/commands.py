@@ -28,6 +28,7 @@ def _cmd_collect(args) -> int:
         perturb_wrist=args.perturb_wrist,
         perturb_hand=args.perturb_hand,
         object_hue_jitter=args.object_hue_jitter,
+        height_swap=args.height_swap,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -117,8 +118,8 @@ def check_plain_share(share: float, printed: bool, printed_flag: str) -> None:
 
 
 def add_perturb_args(parser: argparse.ArgumentParser) -> None:
-    """How the demonstrations are varied (recovery shares, object colours), for every command
-    that collects."""
+    """How the demonstrations are varied (recovery shares, object colours and heights), for every
+    command that collects."""
     parser.add_argument(
         "--perturb-wrist",
         type=float,
@@ -142,6 +143,15 @@ def add_perturb_args(parser: argparse.ArgumentParser) -> None:
         metavar="TURNS",
         help="turn each demo's object colours by a random share of the hue circle, up to TURNS "
         "(0..0.5; 0.5: any hue) either way, so that colour does not tell the grasp (default 0)",
+    )
+    parser.add_argument(
+        "--height-swap",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of the demos (0..1) of flat-bottomed objects whose object is stretched or "
+        "squashed across the side-grasp height, so that height, not the object, tells the grasp "
+        "(default 0)",
     )
 
 

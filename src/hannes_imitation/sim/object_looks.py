@@ -378,15 +378,20 @@ def _scan(path: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 @cache
-def _placed_scan(path: str, placement: tuple, half: tuple) -> tuple[np.ndarray, np.ndarray]:
+def _placed_scan(
+    path: str, placement: tuple, half: tuple, stretch: float = 1.0
+) -> tuple[np.ndarray, np.ndarray]:
     """The scan in the object frame, scaled to `half` and decimated: made once per object and
-    process, as the scene is built for every trial (the decimation alone costs about 25 ms)."""
+    process, as the scene is built for every trial (the decimation alone costs about 25 ms).
+    The fit to `half` is kept within 30 % per axis; `stretch` (a height swap) scales the
+    heights beyond it."""
     vert, faces = _scan(path)
     pos, quat, mesh_half = placement
     rot = np.zeros(9)
     mujoco.mju_quat2Mat(rot, np.array(quat, float))
     vert = vert @ rot.reshape(3, 3).T + np.array(pos)
-    vert = vert * np.clip(np.array(half) / np.array(mesh_half), 0.7, 1.3)
+    heights = np.array([1.0, 1.0, stretch])
+    vert = vert * np.clip(np.array(half) / np.array(mesh_half) / heights, 0.7, 1.3) * heights
     return decimate(vert, faces)
 
 
@@ -401,9 +406,11 @@ def add_visual_scan(
     placement: tuple,
     half: tuple,
     group: int,
+    stretch: float = 1.0,
 ) -> None:
     """The textured scan as a visual geom of `body`: no contacts, no mass, scaled to `half`
-    (the collision model's half extents) from the placement that puts it in the object frame."""
+    (the collision model's half extents) from the placement that puts it in the object frame,
+    its heights times `stretch` (a height swap)."""
     half = tuple(half)
     look = look_for(object_name, rgba)
     add_printed_mesh(
@@ -411,7 +418,7 @@ def add_visual_scan(
         body,
         name=name,
         object_name=object_name,
-        mesh=_placed_scan(path, placement, half),
+        mesh=_placed_scan(path, placement, half, stretch),
         look=look,
         half=half,
         group=group,

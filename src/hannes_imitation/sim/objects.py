@@ -135,6 +135,9 @@ class ObjectSpec:
     mesh_yaw: float = 0.0
     # a print wrapped round the primitives (labels, bands, text) instead of one plain colour
     print_look: Look | None = None
+    # the scan's heights times this beyond its fit to the primitives (a training object
+    # stretched or squashed across the side-grasp height: `height_swap.py`)
+    scan_stretch: float = 1.0
 
     def __post_init__(self):
         if not self.name or "/" in self.name:
@@ -146,6 +149,8 @@ class ObjectSpec:
             raise HannesError(f"{self.name}: needs primitives or a mesh")
         if not _finite(self.mesh_yaw):
             raise HannesError(f"{self.name}: mesh_yaw must be a number of degrees")
+        if not (_finite(self.scan_stretch) and self.scan_stretch > 0):
+            raise HannesError(f"{self.name}: scan_stretch must be a positive number")
 
     def half_extents(self, use_mesh: bool = False) -> tuple[float, float, float]:
         """Half extents (m) of the bounding box in the object's frame (of the mesh if `use_mesh`).
@@ -302,6 +307,7 @@ def add_object(
             placement=_mesh_placement(obj.mesh, obj.mesh_yaw),
             half=obj.half_extents(use_mesh),
             group=GEOM_GROUP,
+            stretch=obj.scan_stretch,
         )
     elif visual:
         contact["material"] = add_material(
@@ -485,6 +491,7 @@ def save_objects_file(path, objects) -> None:
     entries = []
     for obj in objects:
         entry = asdict(obj)
+        entry.pop("scan_stretch")  # a training-time variation, not part of an object's file
         entry["primitives"] = [
             {k: v for k, v in asdict(p).items() if v is not None} for p in obj.primitives
         ]
