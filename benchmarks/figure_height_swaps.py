@@ -32,7 +32,7 @@ SCENARIO = "table"
 VIEW = (320, 240)
 
 
-def scene_view(object_name: str, seed: int, objects: dict | None) -> tuple[np.ndarray, str]:
+def scene_view(object_name: str, seed: int, objects: dict) -> tuple[np.ndarray, str]:
     """The scene camera at the trial's start, and the grasp the expert plans."""
     sim = GraspSim(SCENARIO, object_name, seed, objects=objects)
     view = sim.render("external", *VIEW)
@@ -53,17 +53,17 @@ def main() -> None:
         heights = TOP_HEIGHTS_M if taken_from_side(obj.half_extents()) else SIDE_HEIGHTS_M
         height = float(np.mean(heights))
         seed = episode_seed(args.seed, SCENARIO, name, 0)
-        for column, objects in enumerate((None, {name: stretched(obj, height)})):
-            view, kind = scene_view(name, seed, objects)
-            shown = frames(SCENARIO, name, seed, objects=objects)
-            tall = 2 * (objects or {name: obj})[name].half_extents()[2]
+        for column, (what, spec) in enumerate(
+            (("as it is", obj), ("swapped", stretched(obj, height)))
+        ):
+            view, kind = scene_view(name, seed, {name: spec})
+            shown = frames(SCENARIO, name, seed, objects={name: spec})
+            tall = 2 * spec.half_extents()[2]
             for k, image in enumerate((view, shown[max(len(shown) - STEPS_BEFORE_CLOSING, 0)])):
                 ax = axes[row, 2 * column + k]
                 show_image(ax, image)
-                what = "as it is" if objects is None else "swapped"
                 ax.set_title(f"{what}, {100 * tall:.0f} cm: {kind}", fontsize=7)
-            if column == 0:
-                axes[row, 0].set_ylabel(name, fontsize=7)
+        axes[row, 0].set_ylabel(name, fontsize=7)
     save_grid(
         fig,
         "--height-swap: training objects stretched or squashed across the side-grasp height\n"

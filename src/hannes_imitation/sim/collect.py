@@ -119,7 +119,7 @@ def run_demo(
     seed = episode_seed(base_seed, scenario, object_name, index)
     hue = np.random.default_rng(seed + 5).uniform(-1, 1) * object_hue_jitter
     objects = file_objects(objects_file)
-    obj = objects.get(object_name) or get_object(object_name)
+    obj = get_object(object_name, objects)
     height = draw_swap_height(obj, np.random.default_rng(seed + 6), height_swap)
     if height is not None:
         objects = {**objects, object_name: stretched(obj, height)}

@@ -132,7 +132,7 @@ class GraspSim:
         rng = np.random.default_rng(seed)
         self.model, self.scene = build_scene(
             scenario,
-            (objects or {}).get(object_name) or get_object(object_name),
+            get_object(object_name, objects),
             rng,
             use_mesh=use_mesh,
         )

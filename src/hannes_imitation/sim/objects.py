@@ -30,6 +30,7 @@ import importlib.util
 import json
 import math
 import numbers
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from functools import cache
 from pathlib import Path
@@ -531,8 +532,11 @@ def _catalogue() -> dict[str, ObjectSpec]:
 CATALOGUE: dict[str, ObjectSpec] = _catalogue()
 
 
-def get_object(name: str) -> ObjectSpec:
-    """The catalogue object of that YCB id."""
+def get_object(name: str, extra: Mapping[str, ObjectSpec] | None = None) -> ObjectSpec:
+    """The object called `name`: among `extra` first (user objects, a height-swapped one),
+    else the catalogue object of that YCB id."""
+    if extra and name in extra:
+        return extra[name]
     if name not in CATALOGUE:
         raise HannesError(f"unknown object {name!r}; valid objects: {', '.join(CATALOGUE)}")
     return CATALOGUE[name]
