@@ -23,17 +23,22 @@ import matplotlib.pyplot as plt
 import numpy as np
 from figure_object_hues import save_grid, show_image
 
+from hannes_imitation.evaluate import filmed_trials
+
 
 def palm_frames(video: Path, times_s: list[float]) -> list[np.ndarray]:
-    """The palm camera's half (the left one) of the film's frames nearest `times_s`."""
+    """The palm camera's half (the left one) of the film's frames nearest `times_s`, decoding
+    no further than the last of them."""
+    nearest = [(np.inf, None)] * len(times_s)
     with av.open(str(video)) as film:
-        stream = film.streams.video[0]
-        decoded = [
-            (float(frame.pts * stream.time_base), frame.to_ndarray(format="rgb24"))
-            for frame in film.decode(stream)
-        ]
-    picked = [min(decoded, key=lambda d, t=t: abs(d[0] - t))[1] for t in times_s]
-    return [image[:, : image.shape[1] // 2] for image in picked]
+        for frame in film.decode(film.streams.video[0]):
+            t = float(frame.time)
+            if t > max(times_s) + 1.0:
+                break
+            for k, target in enumerate(times_s):
+                if abs(t - target) < nearest[k][0]:
+                    nearest[k] = (abs(t - target), frame.to_ndarray(format="rgb24"))
+    return [image[:, : image.shape[1] // 2] for _, image in nearest]
 
 
 def label(trial: dict) -> str:
@@ -57,17 +62,18 @@ def main() -> None:
     args = parser.parse_args()
     trials = json.loads((args.folder / "results.json").read_text())["trials"]
     films = {int(p.name.split("_")[1]): p for p in args.folder.glob("video_*.mp4")}
+    filmed = filmed_trials(len(trials), len(films))
     times_s = [0.2 + args.every * k for k in range(args.frames)]
     fig, axes = plt.subplots(
         len(films), args.frames, figsize=(1.6 * args.frames, 1.25 * len(films)), squeeze=False
     )
-    for row, index in zip(axes, sorted(films), strict=True):
-        frames = palm_frames(films[index], times_s)
-        for ax, image, t in zip(row, frames, times_s, strict=True):
+    for row, n in zip(axes, sorted(films), strict=True):
+        for ax, image in zip(row, palm_frames(films[n], times_s), strict=True):
             show_image(ax, image)
-            if index == min(films):
-                ax.set_title(f"{t:.1f} s", fontsize=8)
-        row[0].set_ylabel(label(trials[index]), fontsize=7, rotation=0, ha="right", va="center")
+        trial = trials[filmed[n]]
+        row[0].set_ylabel(label(trial), fontsize=7, rotation=0, ha="right", va="center")
+    for ax, t in zip(axes[0], times_s, strict=True):
+        ax.set_title(f"{t:.1f} s", fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.98))
     save_grid(fig, f"palm camera, {args.folder.name}", args.out)
 

@@ -503,6 +503,12 @@ def plot_heatmap(report: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def filmed_trials(trials: int, videos: int) -> list[int]:
+    """The indices, in the report's trial order, of the trials `video_0`, `video_1`, ... film:
+    spread evenly over the design."""
+    return [int(i) for i in np.linspace(0, trials - 1, min(videos, trials)).astype(int)]
+
+
 def evaluate(
     policy: str,
     scenarios: Sequence[str],
@@ -559,7 +565,7 @@ def evaluate(
         for o in objects
         for k in range(trials)
     ]
-    for n, i in enumerate(np.linspace(0, len(jobs) - 1, min(videos, len(jobs))).astype(int)):
+    for n, i in enumerate(filmed_trials(len(jobs), videos)):
         j = jobs[i]
         jobs[i] = TrialJob(
             **{**asdict(j), "video": str(out / f"video_{n}_{j.scenario}_{j.object_name}.mp4")}

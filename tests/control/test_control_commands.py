@@ -13,6 +13,7 @@ from hannes_imitation.data.raw import read_raw_demo
 from hannes_imitation.evaluate import (
     ClosingOnsets,
     TrialJob,
+    filmed_trials,
     ps_turn,
     run_trial,
     wilson_interval,
@@ -218,6 +219,13 @@ def test_device_is_a_deprecated_alias_of_hand(command, capsys):
     assert parser.parse_args([*command, "--out", "out", "--hand", "hannes"]).hand == "hannes"
     assert parser.parse_args([*command, "--out", "out"]).hand == "sim"
     assert capsys.readouterr().err == ""
+
+
+def test_films_are_spread_over_the_design_first_and_last_included():
+    assert filmed_trials(75, 2) == [0, 74]
+    assert filmed_trials(15, 15) == list(range(15))
+    assert filmed_trials(3, 10) == [0, 1, 2]
+    assert filmed_trials(5, 0) == []
 
 
 def test_wilson_interval_matches_the_formula():
