@@ -121,11 +121,17 @@ CONTROL_RATE_HZ = 20.0
 CONTROL_PERIOD_S = 1.0 / CONTROL_RATE_HZ
 
 
+def wrist_ps_turn_deg(velocity_units, seconds=CONTROL_PERIOD_S):
+    """How far (degrees) P/S turns commanded at `velocity_units` for `seconds`, end stops aside:
+    one step of dead reckoning, the only way to know a wrist with no encoder has turned."""
+    return velocity_units * WRIST_PS_DEG_PER_S_PER_UNIT * seconds
+
+
 def wrist_ps_after(angle_deg: float, velocity_units: float, seconds: float = CONTROL_PERIOD_S):
     """The P/S angle (degrees) after commanding `velocity_units` for `seconds` from
     `angle_deg`, stopped at the joint's range: how a command turns a wrist with no encoder."""
     low, high = WRIST_PS_RANGE_DEG
-    return min(max(angle_deg + velocity_units * WRIST_PS_DEG_PER_S_PER_UNIT * seconds, low), high)
+    return min(max(angle_deg + wrist_ps_turn_deg(velocity_units, seconds), low), high)
 
 
 class ChannelOrder(str, Enum):

@@ -239,6 +239,7 @@ class _Run:
                 c.horizon,
                 c.obs_stride,
                 gravity=gravity,
+                ps_turn=c.ps_turn_input,
             )
             workers, collate = 0, BatchWindows.collate
         else:
@@ -249,6 +250,7 @@ class _Run:
                 c.horizon,
                 c.obs_stride,
                 gravity=gravity,
+                ps_turn=c.ps_turn_input,
             )
             workers, collate = c.num_workers, None
         sampler = None

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data.schema import ACTION_KEYS, ENCODER_KEYS, GRAVITY_KEY, IMAGE_KEY
+from .data.schema import ACTION_KEYS, GRAVITY_KEY, IMAGE_KEY
 from .data.store import DatasetStore
 from .device import DOFS, HAND
 from .errors import HannesError
@@ -90,13 +90,13 @@ def predict_episode(policy, store, episode: int, generator, device, batch_size: 
     """Executed actions for every step with To observations; recorded actions to match."""
     import torch
 
-    from .data.windows import observation_steps
+    from .data.windows import episode_lowdim, observation_steps
 
     c = policy.config
-    data = store.episode(episode, (IMAGE_KEY, *ENCODER_KEYS, *ACTION_KEYS))
+    data = store.episode(episode, (IMAGE_KEY, *ACTION_KEYS))
     length = len(data[IMAGE_KEY])
     images = torch.from_numpy(data[IMAGE_KEY]).permute(0, 3, 1, 2)
-    encoders = torch.from_numpy(np.concatenate([data[k] for k in ENCODER_KEYS], 1))
+    encoders = torch.from_numpy(episode_lowdim(store, episode, c.ps_turn_input))
     actions = np.concatenate([data[k] for k in ACTION_KEYS], 1)
     newest = np.arange(c.obs_steps - 1, length)  # the newest observation of each window
     obs_index = observation_steps(newest, c.obs_lags)

@@ -13,7 +13,7 @@ import pytest
 from hannes_imitation.control.controller import Controller, ControllerOptions
 from hannes_imitation.control.fakes import FakeCamera, FakeClock, FakeProsthesis, FaultyPolicy
 from hannes_imitation.control.safety import PS_INDEX, SafetyLimits
-from hannes_imitation.device import CONTROL_PERIOD_S, DOFS
+from hannes_imitation.device import CONTROL_PERIOD_S, DOFS, wrist_ps_turn_deg
 
 SEEDS = range(20)
 LOW = np.array([d.low for d in DOFS])
@@ -211,3 +211,43 @@ def test_a_hand_encoder_that_reads_wrong_under_relative_hand_actions_stays_safe(
             caught = [t for t, why in result.intervention_log if why == "non-finite wrist_PS"]
             assert caught and caught[0] <= start + (config.action_steps + 1) * DT + 1e-9
             assert np.all(ps_after(prosthesis, caught[0]) == 0)
+
+
+class RecordingPolicy(FaultyPolicy):
+    """`FaultyPolicy`, keeping every observation it was given."""
+
+    def reset(self) -> None:
+        super().reset()
+        self.observations = []
+
+    def predict(self, observation):
+        self.observations.append(observation)
+        return super().predict(observation)
+
+
+def test_the_dead_reckoned_ps_turn_sums_what_was_sent_through_a_dropout_and_per_trial():
+    """The turn a policy observes is the sum of the P/S commands the hand was sent before each
+    frame, zeros of a stall included (the wrist stopped, so does the sum), from 0 each trial."""
+    for seed in SEEDS[:5]:
+        clock = FakeClock()
+        start = random_time(seed)
+        prosthesis = FakeProsthesis(clock, dropout=(start, start + 0.4))
+        policy = RecordingPolicy(seed, bad="range")
+        options = ControllerOptions(episode_s=3.0)
+        controller = Controller(policy, prosthesis, FakeCamera(clock), clock, options)
+        with prosthesis:
+            for _ in range(2):
+                first = len(prosthesis.sent)
+                controller.run_trial()
+                sent = prosthesis.sent[first:]
+                after = [o for o in policy.observations if o.time > start + 0.4]
+                assert after, "no observation after the dropout"
+                for observation in policy.observations:
+                    for time, turn in zip(observation.times, observation.ps_turn_deg, strict=True):
+                        summed = sum(
+                            wrist_ps_turn_deg(c[PS_INDEX], DT) for t, c in sent if t < time - 1e-9
+                        )
+                        assert turn == pytest.approx(summed, abs=1e-6)
+                start += 3.0  # the second trial's dropout, at the same moment of the trial
+                prosthesis.dropout = (start, start + 0.4)
+        assert_safe(prosthesis)

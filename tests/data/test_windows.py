@@ -5,20 +5,23 @@ import json
 import numpy as np
 import pytest
 
-from hannes_imitation.data.store import DatasetStore
+from hannes_imitation.data.store import DatasetStore, StoreWriter
 from hannes_imitation.data.windows import (
     BatchWindows,
     EpisodeSplit,
     WindowDataset,
     dataset_fingerprint,
     episode_identities,
+    episode_lowdim,
     episode_windows,
     frames_in_memory,
     observation_offsets,
     observation_steps,
+    observed_lowdim,
     split_episodes,
     window_starts,
 )
+from hannes_imitation.device import CONTROL_PERIOD_S, WRIST_PS_DEG_PER_S_PER_UNIT
 from hannes_imitation.errors import HannesError
 
 from helpers.tiny_store import tiny_episode, write_tiny_store
@@ -146,3 +149,35 @@ def test_batches_from_frames_in_memory_equal_the_streamed_windows(tmp_path):
         for key in ("images", "encoders", "actions"):
             np.testing.assert_array_equal(batch[key][row].numpy(), item[key].numpy())
     assert frames_in_memory(store, max_bytes=frames.nbytes - 1) is None
+
+
+def test_the_ps_turn_column_sums_the_commands_received_before_each_step(tmp_path):
+    """With `ps_turn`, windows observe a third column: degrees turned before each step, from the
+    recorded P/S commands except inside the label's disturbance, whose velocity the hand got;
+    both window readers and the per-episode view agree."""
+    path = tmp_path / "s.zarr"
+    with StoreWriter.create(path) as writer:
+        for i in range(2):
+            episode, label = tiny_episode(i, length=12)  # P/S at -30 (even), +30 (odd)
+            if i:  # steps 4..6 (0.2 s to 0.35 s) disturbed at -30
+                label["wrist_perturbation"] = {"start_s": 0.19, "duration_s": 0.15, "ps": -30.0}
+            writer.append(episode, label)
+    store = DatasetStore(path)
+    step_deg = 30.0 * WRIST_PS_DEG_PER_S_PER_UNIT * CONTROL_PERIOD_S
+    received = np.array([30.0] * 12)
+    received[4:7] = -30.0
+    expected = np.concatenate(([0.0], np.cumsum(received / 30.0 * step_deg)[:-1]))
+    np.testing.assert_allclose(episode_lowdim(store, 1, ps_turn=True)[:, 2], expected, atol=1e-4)
+    np.testing.assert_allclose(
+        episode_lowdim(store, 0, ps_turn=True)[:, 2], -step_deg * np.arange(12), atol=1e-4
+    )
+    assert episode_lowdim(store, 0).shape == (12, 2)
+    windows = episode_windows(store, [0, 1], 2, 8, 4)
+    streamed = WindowDataset(store.path, windows, obs_steps=2, horizon=8, ps_turn=True)
+    batched = BatchWindows(frames_in_memory(store), store, windows, 2, 8, ps_turn=True)
+    observed = observed_lowdim(store, ps_turn=True)
+    assert observed.shape == (store.n_steps, 3)
+    for index in range(len(windows)):
+        item = streamed[index]
+        assert item["encoders"].shape == (2, 3)
+        np.testing.assert_array_equal(batched[index]["encoders"].numpy(), item["encoders"].numpy())

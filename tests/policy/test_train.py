@@ -10,6 +10,7 @@ import sys
 import textwrap
 from dataclasses import replace
 
+import numpy as np
 import pytest
 import torch
 
@@ -337,3 +338,34 @@ def test_auto_precision_is_bf16_only_with_native_bf16(monkeypatch):
     monkeypatch.setattr(precision, "cpu_has_native_bf16", lambda: True)
     assert resolve_precision("auto", torch.device("cpu")) == "bf16"
     assert resolve_precision("no", "cpu") == "no" and resolve_precision("bf16", "cpu") == "bf16"
+
+
+def test_the_dead_reckoned_ps_turn_is_a_third_input_on_every_path(store, tmp_path):
+    """Trained with `ps_turn_input`, the policy conditions on the P/S turn summed from its
+    episode's commands, and every inference path (eager, exact, validate) takes it."""
+    import torch
+
+    from hannes_imitation.control.interfaces import PolicyObservation
+    from hannes_imitation.control.policies import DiffusionPolicyRunner, inference_model
+
+    config = PolicyConfig(**{**TINY.to_dict(), "epochs": 1, "ps_turn_input": True})
+    train(store, tmp_path / "run", config, progress=False)
+    policy = load_policy(tmp_path / "run" / BEST)
+    assert policy.config.ps_turn_input and policy.lowdim_dim == 3
+    to = config.obs_steps
+    frames = np.random.default_rng(0).integers(0, 256, (to, 32, 32, 3), dtype=np.uint8)
+
+    def chunk(mode: str, turn: float | None) -> np.ndarray:
+        runner = DiffusionPolicyRunner(inference_model(policy, mode), seed=3)
+        turns = None if turn is None else np.full(to, turn)
+        seen = PolicyObservation(frames, np.full((to, 2), 40.0), np.arange(to) * 0.05, False, turns)
+        return runner.predict(seen).actions
+
+    np.testing.assert_allclose(chunk("exact", 30.0), chunk("eager", 30.0), atol=1e-3)
+    assert not np.allclose(chunk("eager", -60.0), chunk("eager", 60.0), atol=1e-4)
+    with pytest.raises(HannesError, match="P/S turn"):
+        chunk("eager", None)
+    scale, _ = policy.encoder_affine(torch.zeros(()))
+    assert scale.shape == (3,)
+    report = validate(tmp_path / "run" / BEST, store, tmp_path / "validate", episodes="all")
+    assert report["rows"] and (tmp_path / "validate" / "errors.csv").is_file()

@@ -100,7 +100,10 @@ def warm_up(runner, device, calls: int = 10) -> dict:
     """The authors' start-up: timed predictions on zero inputs, then timed camera reads."""
     to = runner.obs_steps
     zeros = PolicyObservation(
-        np.zeros((to, *CAMERA.policy_shape), np.uint8), np.zeros((to, 2)), np.arange(to) * 0.05
+        np.zeros((to, *CAMERA.policy_shape), np.uint8),
+        np.zeros((to, 2)),
+        np.arange(to) * 0.05,
+        ps_turn_deg=np.zeros(to),
     )
     begin = time.perf_counter()
     for _ in range(calls):

@@ -2,7 +2,8 @@
 
 Every tick (20 Hz on the controller's clock) it reads the newest camera frame and encoder packet,
 keeps the last To frames (`obs_stride` ticks apart) each paired with the encoder reading nearest
-in time to it (not two consecutive encoder packets, the authors' mismatch), asks the policy for a
+in time to it (not two consecutive encoder packets, the authors' mismatch) and with the P/S turn
+dead-reckoned from the commands sent by then (`WristTurnSum`), asks the policy for a
 chunk when the current one has run Ta actions (earlier by the expected inference time, so the
 next chunk arrives when it is needed), takes the chunk's action scheduled for now (late actions
 are skipped), lets the user's keys win, and sends the result through the safety filter. Stale
@@ -21,23 +22,45 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..data.align import nearest_indices
-from ..device import CONTROL_PERIOD_S, DOFS, HAND
+from ..device import CONTROL_PERIOD_S, DOFS, HAND, WRIST_PS, wrist_ps_turn_deg
 from .inference import InlineInference, Plan, PolicyFailed, Result, ThreadedInference, lead_ticks
 from .interfaces import Camera, Clock, Frame, LinkLost, Policy, PolicyObservation, Prosthesis
 from .safety import SafetyFilter, SafetyLimits, sensor_faults
 
 STATE_HISTORY = 64  # encoder packets kept for alignment (> To frames' worth at any packet rate)
 HAND_INDEX = DOFS.index(HAND)
+PS_INDEX = DOFS.index(WRIST_PS)
+
+
+class WristTurnSum:
+    """The P/S turn since the trial began, dead-reckoned from the commands sent (P/S has no
+    encoder): each velocity runs from when it was sent until the next command. A stalled
+    sensor or policy makes the safety filter send 0, so the sum stops with the wrist."""
+
+    def __init__(self):
+        self.turned_deg, self.velocity, self.since = 0.0, 0.0, None
+
+    def at(self, time_s: float) -> float:
+        """Degrees turned by `time_s` (not before the last command's time)."""
+        if self.since is None:
+            return self.turned_deg
+        return self.turned_deg + wrist_ps_turn_deg(self.velocity, max(0.0, time_s - self.since))
+
+    def sent(self, time_s: float, command: np.ndarray) -> None:
+        self.turned_deg = self.at(time_s)
+        self.velocity, self.since = float(command[PS_INDEX]), time_s
 
 
 class ObservationHistory:
     """The frames of the last (To-1) x stride + 1 ticks, one per tick, of which an observation
     takes To, `obs_stride` apart and ending at the newest; and recent encoder packets to pair
-    them with."""
+    them with; each frame paired with the P/S turn summed by its time."""
 
     def __init__(self, obs_steps: int, obs_stride: int = 1):
         self.obs_steps, self.obs_stride = obs_steps, obs_stride
         self.frames: deque[Frame] = deque(maxlen=(obs_steps - 1) * obs_stride + 1)
+        self.frame_turns: deque[float] = deque(maxlen=self.frames.maxlen)
+        self.wrist_turn = WristTurnSum()
         self.state_times: deque[float] = deque(maxlen=STATE_HISTORY)
         self.state_values: deque[np.ndarray] = deque(maxlen=STATE_HISTORY)
         self.out_of_order = 0
@@ -56,6 +79,7 @@ class ObservationHistory:
             self.out_of_order += frame.time < self.frames[-1].time
             return False
         self.frames.append(frame)
+        self.frame_turns.append(self.wrist_turn.at(frame.time))
         return True
 
     def add_state(self, state_time: float, encoders: np.ndarray) -> bool:
@@ -76,6 +100,7 @@ class ObservationHistory:
             encoders=np.stack([self.state_values[i] for i in nearest]),
             times=times,
             trigger=trigger,
+            ps_turn_deg=np.array(list(self.frame_turns)[:: self.obs_stride]),
         )
 
 
@@ -274,6 +299,7 @@ class Controller:
                     overrides[HAND_INDEX] = float(safety.last[HAND_INDEX])
                 command = safety.apply(now, proposed, faults, overrides)
                 self.prosthesis.send(command)
+                history.wrist_turn.sent(now, command)
                 result.ticks += 1
                 result.duration_s = now - start + CONTROL_PERIOD_S
                 self.on_tick(

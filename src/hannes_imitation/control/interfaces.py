@@ -16,6 +16,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ..device import DOFS
+from ..errors import HannesError
 
 
 class LinkLost(Exception):
@@ -48,11 +49,25 @@ class PolicyObservation:
     encoders: np.ndarray  # (To, 2) encoder readings nearest in time to each frame
     times: np.ndarray  # (To,) frame times
     trigger: bool = False  # the user's "grasp now" event (the paper's EMG trigger)
+    #: (To,) degrees P/S had turned since the trial began when each frame came, dead-reckoned
+    #: from the commands sent (`ObservationHistory`); None where nothing summed them
+    ps_turn_deg: np.ndarray | None = None
 
     @property
     def time(self) -> float:
         """Time of the newest frame: actions are scheduled from here."""
         return float(self.times[-1])
+
+    def lowdim(self, ps_turn: bool) -> np.ndarray:
+        """(To, 2) float32 encoder readings, then with `ps_turn` the P/S turn: a policy's
+        low-dimensional input, as `data.windows.observed_lowdim` gives it in training."""
+        encoders = np.asarray(self.encoders, dtype=np.float32)
+        if not ps_turn:
+            return encoders
+        if self.ps_turn_deg is None:
+            raise HannesError("the policy observes the P/S turn, but no turn was summed")
+        turn = np.asarray(self.ps_turn_deg, dtype=np.float32).reshape(-1, 1)
+        return np.concatenate((encoders, turn), axis=1)
 
 
 @dataclass(frozen=True)

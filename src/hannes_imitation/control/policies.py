@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..device import CAMERA, CONTROL_PERIOD_S, DOFS
+from ..device import CAMERA, CONTROL_PERIOD_S, DOFS, WRIST_PS_RANGE_DEG
 from ..errors import HannesError
 from ..policy.precision import native_bf16
 from .interfaces import ActionChunk, Frame, PolicyObservation
@@ -46,6 +46,10 @@ def fast_deviation_pct(policy, samples: int = ACCURACY_SAMPLES, seed: int = 0) -
     ticks = policy.normalizer.encoders
     low, high = torch.tensor(ticks.low), torch.tensor(ticks.high)
     encoders = low + (high - low) * torch.rand(samples, to, 2, generator=g)
+    if policy.config.ps_turn_input:  # turns over the joint's whole range
+        turn_low, turn_high = WRIST_PS_RANGE_DEG
+        turns = turn_low + (turn_high - turn_low) * torch.rand(samples, to, 1, generator=g)
+        encoders = torch.cat((encoders, turns), dim=-1)
     ranges = torch.tensor([d.high - d.low for d in DOFS])
     exact, fast = FastPolicy(policy, "exact"), FastPolicy(policy, "fast")
     worst = 0.0
@@ -127,6 +131,7 @@ class DiffusionPolicyRunner:
         self.obs_steps = config.obs_steps
         self.action_steps = check_action_steps(config, action_steps)
         self.obs_stride = config.obs_stride
+        self.ps_turn = config.ps_turn_input
         self.start_index = config.executed_slice.start
         self.generator = torch.Generator(device=self.device)
         self.reset()
@@ -156,7 +161,7 @@ class DiffusionPolicyRunner:
         if self.cached:
             prediction = self.model.predict(
                 observation.images,
-                observation.encoders,
+                observation.lowdim(self.ps_turn),
                 generator=self.generator,
                 frame_keys=tuple(float(t) for t in observation.times),
             )
@@ -164,7 +169,7 @@ class DiffusionPolicyRunner:
             torch = self.torch
             frames = np.ascontiguousarray(observation.images.transpose(0, 3, 1, 2))
             images = torch.from_numpy(frames)
-            encoders = torch.from_numpy(observation.encoders.astype(np.float32))
+            encoders = torch.from_numpy(observation.lowdim(self.ps_turn))
             prediction = self.model.predict(
                 images[None].to(self.device), encoders[None].to(self.device), self.generator
             )

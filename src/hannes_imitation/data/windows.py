@@ -29,12 +29,31 @@ import torch
 from torch.utils.data import Dataset
 
 from ..errors import HannesError
+from .ps_turn import episode_ps_turn
 from .schema import ACTION_KEYS, ENCODER_KEYS, GRAVITY_KEY, IMAGE_KEY, LOWDIM_KEYS
 from .store import DatasetStore
 
 #: frames are decoded into RAM when they take at most this share of the available memory
 MEMORY_SHARE = 0.5
 DECODE_BLOCK = 4096  # steps decoded at a time (a few zarr chunks)
+
+
+def episode_lowdim(store: DatasetStore, episode: int, ps_turn: bool = False) -> np.ndarray:
+    """(T, 2) float32 encoder readings of an episode's steps, then with `ps_turn` their
+    dead-reckoned P/S turn (`ps_turn.py`) as a third column: a policy's low-dimensional
+    observation, what it receives as ``encoders``."""
+    data = store.episode(episode, ENCODER_KEYS)
+    columns = [data[k].reshape(len(data[k]), -1) for k in ENCODER_KEYS]
+    if ps_turn:
+        columns.append(episode_ps_turn(store, episode)[:, None])
+    return np.concatenate(columns, 1).astype(np.float32, copy=False)
+
+
+def observed_lowdim(store: DatasetStore, ps_turn: bool = False) -> np.ndarray:
+    """(n_steps, 2 or 3) `episode_lowdim` of every step of the store, in store order."""
+    width = len(ENCODER_KEYS) + int(ps_turn)
+    parts = [episode_lowdim(store, e, ps_turn) for e in range(store.n_episodes)]
+    return np.concatenate(parts) if parts else np.zeros((0, width), np.float32)
 
 
 def observation_offsets(obs_steps: int, obs_stride: int = 1) -> np.ndarray:
@@ -155,9 +174,9 @@ class WindowDataset(Dataset):
     """Streams windows from a store: images are read per item, only the steps a window needs;
     the low-dimensional arrays (a few MB even at the paper's size) are read once and kept.
 
-    Items: ``images`` (To, 3, H, W) uint8, ``encoders`` (To, 2) and ``actions`` (horizon, 3)
-    float32 in stored units, and with `gravity` the observed steps' ``gravity`` (To, 3). The
-    store is opened lazily in each worker process."""
+    Items: ``images`` (To, 3, H, W) uint8, ``encoders`` (To, 2; 3 with `ps_turn`,
+    `observed_lowdim`) and ``actions`` (horizon, 3) float32 in stored units, and with `gravity`
+    the observed steps' ``gravity`` (To, 3). The store is opened lazily in each worker process."""
 
     def __init__(
         self,
@@ -168,17 +187,20 @@ class WindowDataset(Dataset):
         obs_stride: int = 1,
         *,
         gravity: bool = False,
+        ps_turn: bool = False,
     ):
         self.store_path = Path(store_path)
+        self.ps_turn = ps_turn
         self.windows = np.asarray(windows, dtype=np.int64)
         self.obs_offsets = observation_offsets(obs_steps, obs_stride)
         self.horizon = horizon
         self.lowdim_keys = LOWDIM_KEYS + ((GRAVITY_KEY,) if gravity else ())
         self._store: DatasetStore | None = None
         self._lowdim: dict[str, np.ndarray] = {}
+        self._observed: np.ndarray | None = None
 
     def __getstate__(self):
-        return {**self.__dict__, "_store": None, "_lowdim": {}}
+        return {**self.__dict__, "_store": None, "_lowdim": {}, "_observed": None}
 
     @property
     def store(self) -> DatasetStore:
@@ -186,6 +208,7 @@ class WindowDataset(Dataset):
             self._store = DatasetStore(self.store_path)
             n = self._store.n_steps
             self._lowdim = {key: self._store.read(key, 0, n) for key in self.lowdim_keys}
+            self._observed = observed_lowdim(self._store, self.ps_turn)
         return self._store
 
     def __len__(self) -> int:
@@ -205,9 +228,7 @@ class WindowDataset(Dataset):
         act_rows = self._steps(episode, start, np.arange(self.horizon))
         item = {
             "images": torch.from_numpy(np.ascontiguousarray(images.transpose(0, 3, 1, 2))),
-            "encoders": torch.from_numpy(
-                np.concatenate([self._lowdim[k][obs_rows] for k in ENCODER_KEYS], 1)
-            ),
+            "encoders": torch.from_numpy(self._observed[obs_rows]),
             "actions": torch.from_numpy(
                 np.concatenate([self._lowdim[k][act_rows] for k in ACTION_KEYS], 1)
             ),
@@ -277,6 +298,7 @@ class BatchWindows(Dataset):
         obs_stride: int = 1,
         *,
         gravity: bool = False,
+        ps_turn: bool = False,
     ):
         self.frames = torch.from_numpy(frames)
         offsets = observation_offsets(obs_steps, obs_stride)
@@ -287,7 +309,8 @@ class BatchWindows(Dataset):
         def columns(keys):
             return torch.from_numpy(np.concatenate([store.read(k, 0, n) for k in keys], 1))
 
-        self.encoders, self.actions = columns(ENCODER_KEYS), columns(ACTION_KEYS)
+        self.encoders = torch.from_numpy(observed_lowdim(store, ps_turn))
+        self.actions = columns(ACTION_KEYS)
         self.gravity = columns((GRAVITY_KEY,)) if gravity else None
 
     def __len__(self) -> int:

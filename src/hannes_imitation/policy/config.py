@@ -66,6 +66,11 @@ class PolicyConfig:
     # inference path (`anchor_hand`); the chunk learns the lead the expert's commands keep over
     # the lagging motor (finding 38) instead of re-deriving it from the reading each re-plan.
     relative_hand_action: bool = False
+    # True (none in the paper): the P/S turn since the trial began, dead-reckoned from the P/S
+    # commands the hand received (`data/ps_turn.py`; the controller sums those it sends), is a
+    # third low-dimensional input beside the two encoders. P/S has no encoder: without it a
+    # turn made while the object is out of view leaves no trace in what the policy observes.
+    ps_turn_input: bool = False
     # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
     down_dims: tuple[int, ...] = (32, 64)
     kernel_size: int = 3

@@ -15,7 +15,7 @@ import torch.nn.functional as F
 from diffusers import DDIMScheduler, DDPMScheduler
 from torch import nn
 
-from ..device import DOFS, ENCODED_DOFS, HAND
+from ..device import DOFS, ENCODED_DOFS, HAND, WRIST_PS_RANGE_DEG
 from .augment import ColourJitter
 from .config import PolicyConfig
 from .normalizer import PolicyNormalizer
@@ -59,9 +59,15 @@ def make_scheduler(config: PolicyConfig, sampler: str = "ddpm") -> DDPMScheduler
     return DDPMScheduler(**kwargs, variance_type="fixed_small")
 
 
+#: the dead-reckoned P/S turn's scale in the condition: the joint's span maps to [-1, 1]
+PS_TURN_SCALE = 2.0 / (WRIST_PS_RANGE_DEG[1] - WRIST_PS_RANGE_DEG[0])
+
+
 class DiffusionPolicy(nn.Module):
-    """Batch inputs: images (B, To, 3, H, W) uint8 or [0, 1] float, encoders (B, To, 2) in
-    encoder ticks, actions (B, horizon, 3) in device units."""
+    """Batch inputs: images (B, To, 3, H, W) uint8 or [0, 1] float, encoders (B, To,
+    `lowdim_dim`): the two encoders in ticks, then with `ps_turn_input` the dead-reckoned P/S
+    turn in degrees (`data.windows.observed_lowdim`); actions (B, horizon, 3) in device
+    units."""
 
     def __init__(self, config: PolicyConfig, normalizer: PolicyNormalizer):
         super().__init__()
@@ -78,7 +84,9 @@ class DiffusionPolicy(nn.Module):
         self.roll_estimator = RollEstimator(config.image_shape) if config.roll_estimator else None
         #: per frame: the image features, then with the roll estimator its gravity direction
         self.frame_feature_dim = FEATURE_DIM + (GRAVITY_DIM if config.roll_estimator else 0)
-        self.obs_feature_dim = self.frame_feature_dim + len(ENCODED_DOFS)
+        #: per frame: the encoders, then with `ps_turn_input` the dead-reckoned P/S turn
+        self.lowdim_dim = len(ENCODED_DOFS) + int(config.ps_turn_input)
+        self.obs_feature_dim = self.frame_feature_dim + self.lowdim_dim
         self.unet = ConditionalUnet1D(
             input_dim=len(DOFS),
             global_cond_dim=self.obs_feature_dim * config.obs_steps,
@@ -95,11 +103,16 @@ class DiffusionPolicy(nn.Module):
         self.sample_scheduler = make_scheduler(config, config.sampler)
 
     def encoder_affine(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(scale, offset) that map encoder ticks to the condition's inputs; zeros where the
-        config masks an encoder out. Every inference path conditions through this."""
+        """(scale, offset) that map encoder ticks (and the P/S turn's degrees) to the
+        condition's inputs; zeros where the config masks an encoder out. Every inference path
+        conditions through this."""
         scale, offset = self.normalizer.encoders._scale_offset(like)
         kept = torch.tensor([self._encoder_observed(d) for d in ENCODED_DOFS]).to(scale)
-        return scale * kept, offset * kept
+        scale, offset = scale * kept, offset * kept
+        if self.config.ps_turn_input:
+            scale = torch.cat((scale, torch.full_like(scale[:1], PS_TURN_SCALE)))
+            offset = torch.cat((offset, torch.zeros_like(offset[:1])))
+        return scale, offset
 
     def _encoder_observed(self, dof) -> bool:
         if not self.config.encoder_inputs:

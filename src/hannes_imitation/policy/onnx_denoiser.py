@@ -119,7 +119,7 @@ def export_denoiser(policy: DiffusionPolicy, plan: SamplerPlan, path: str | Path
             DenoiserGraph(policy, plan).eval(),
             (
                 torch.zeros((2, config.obs_steps, policy.frame_feature_dim)),
-                torch.zeros((2, config.obs_steps, 2)),
+                torch.zeros((2, config.obs_steps, policy.lowdim_dim)),
                 torch.zeros((plan.noise_draws, 2, config.horizon, 3)),
             ),
             tmp,

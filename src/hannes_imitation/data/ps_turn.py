@@ -1,0 +1,48 @@
+"""The wrist's P/S turn since an episode began, dead-reckoned from the commands it received.
+
+P/S has no encoder, so how far, and which way, the wrist has turned is known only as the sum of
+the velocity commands the hand was sent (a policy input with `ps_turn_input`): the controller
+sums the commands it sends, and a store's episode gives the same sum from its recorded P/S
+actions. Inside a recorded wrist disturbance (the label's `wrist_perturbation`, a recovery
+demonstration) the hand received the disturbance's velocity, not the recorded command, so the
+sum takes the disturbance's there: a turn the expert did not ask for shows in the input, and the
+recorded commands teach the way back.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..device import CONTROL_PERIOD_S, DOFS, WRIST_PS, wrist_ps_turn_deg
+from .schema import ACTION_KEYS
+from .store import DatasetStore
+
+#: the label key and fields of a recorded wrist disturbance (`sim/perturbation.py` writes it)
+DISTURBANCE_LABEL = "wrist_perturbation"
+PS_ACTION_KEY = ACTION_KEYS[DOFS.index(WRIST_PS)]
+
+
+def received_ps_commands(recorded: np.ndarray, label: dict) -> np.ndarray:
+    """(T,) P/S velocity the hand received at each step: the recorded command, or inside the
+    label's disturbance window (step t at t control periods) the disturbance's velocity."""
+    received = np.asarray(recorded, dtype=np.float64).reshape(-1).copy()
+    disturbance = label.get(DISTURBANCE_LABEL)
+    if disturbance:
+        times = np.arange(len(received)) * CONTROL_PERIOD_S
+        start, stop = disturbance["start_s"], disturbance["start_s"] + disturbance["duration_s"]
+        received[(times >= start) & (times < stop)] = disturbance["ps"]
+    return received
+
+
+def turn_before_each_step(received: np.ndarray) -> np.ndarray:
+    """(T,) degrees turned before each step's observation: step t has seen steps 0..t-1's
+    commands run for a control period each (step 0: none)."""
+    turned = np.cumsum(wrist_ps_turn_deg(np.asarray(received, dtype=np.float64)))
+    return np.concatenate(([0.0], turned[:-1])) if len(turned) else turned
+
+
+def episode_ps_turn(store: DatasetStore, episode: int) -> np.ndarray:
+    """(T,) float32: each step's dead-reckoned P/S turn since the episode began."""
+    recorded = store.episode(episode, (PS_ACTION_KEY,))[PS_ACTION_KEY]
+    received = received_ps_commands(recorded, store.labels[episode])
+    return turn_before_each_step(received).astype(np.float32)
