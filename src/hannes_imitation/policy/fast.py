@@ -80,7 +80,8 @@ def as_frames(frames) -> torch.Tensor:
 
 
 def as_encoders(encoders) -> torch.Tensor:
-    """Encoder readings as (B, To, 2) float32 (one observation (To, 2) is batch 1)."""
+    """Low-dimensional inputs (encoder readings, with `ps_turn_input` then the P/S turn) as
+    (B, To, 2 or 3) float32 (one observation (To, 2 or 3) is batch 1)."""
     encoders = torch.as_tensor(encoders)
     if encoders.ndim == 2:
         encoders = encoders.unsqueeze(0)
@@ -247,8 +248,8 @@ class FastPolicy(FeatureCachingPolicy):
             return self._encode(as_frames(frames).to(self.device, non_blocking=True))
 
     def condition(self, features: torch.Tensor, encoders) -> torch.Tensor:
-        """(B, To, frame_feature_dim) features and (B, To, 2) encoder ticks -> (B, cond_dim), as
-        `DiffusionPolicy.global_condition` computes it."""
+        """(B, To, frame_feature_dim) features and (B, To, 2 or 3) low-dimensional inputs ->
+        (B, cond_dim), as `DiffusionPolicy.global_condition` computes it."""
         encoders = as_encoders(encoders).to(self.device)
         lowdim = encoders * self._enc_scale + self._enc_offset
         return torch.cat((features, lowdim), dim=-1).reshape(len(features), -1)

@@ -3,7 +3,8 @@
 An export folder holds two graphs and one JSON file:
 
 - ``encoder.onnx``: uint8 frames (N, 3, H, W) -> (N, 512) features (preprocessing included);
-- ``denoiser.onnx``: features (B, To, 512), encoder ticks (B, To, 2) and the pre-drawn noise
+- ``denoiser.onnx``: features (B, To, 512), encoder ticks (B, To, 2; with ``ps_turn_input``
+  a third column, the P/S turn in degrees) and the pre-drawn noise
   (noise_draws, B, horizon, 3) -> the action chunk (B, horizon, 3) in device units: the whole
   sampling loop (`FusedDenoiser`'s, unrolled) and both normalizations, as `onnx_denoiser`
   exports and caches it for FastPolicy;
@@ -104,7 +105,8 @@ def export_onnx(
             DENOISER_FILE: {
                 "inputs": {
                     "features": "float32 (B, To, 512)",
-                    "encoders": "float32 (B, To, 2) encoder ticks",
+                    "encoders": f"float32 (B, To, {policy.lowdim_dim}) encoder ticks"
+                    + (", then the P/S turn (degrees)" if policy.config.ps_turn_input else ""),
                     "noise": "float32 (noise_draws, B, horizon, 3): initial chunk, then one "
                     "tensor per noisy step, as the PyTorch sampler draws them",
                 },
