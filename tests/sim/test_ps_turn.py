@@ -7,6 +7,7 @@ import numpy as np
 
 from hannes_imitation.control.controller import Controller, ControllerOptions
 from hannes_imitation.data.ps_turn import received_ps_commands, turn_before_each_step
+from hannes_imitation.device import wrist_ps_turn_deg
 from hannes_imitation.sim import collect
 from hannes_imitation.sim.backend import ExpertPolicy, SimTrial, trial_scene
 from hannes_imitation.sim.env import GraspSim
@@ -32,7 +33,7 @@ def test_a_recovery_demos_turn_includes_the_disturbance_and_tracks_the_wrist(mon
     assert np.abs(turn - truth).max() < LAG_DEG
     # without the disturbance the sum would miss the turn it caused
     expert_only = turn_before_each_step(demo.actions[:, 2])
-    missed = abs(disturbance["ps"]) * 3.0 * disturbance["duration_s"]
+    missed = abs(wrist_ps_turn_deg(disturbance["ps"], disturbance["duration_s"]))
     assert np.abs(expert_only - truth).max() > min(missed, 20.0)
 
 

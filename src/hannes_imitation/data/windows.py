@@ -194,7 +194,8 @@ class WindowDataset(Dataset):
         self.windows = np.asarray(windows, dtype=np.int64)
         self.obs_offsets = observation_offsets(obs_steps, obs_stride)
         self.horizon = horizon
-        self.lowdim_keys = LOWDIM_KEYS + ((GRAVITY_KEY,) if gravity else ())
+        # the actions (and gravity) by key; the observed encoders and turn in `_observed`
+        self.lowdim_keys = ACTION_KEYS + ((GRAVITY_KEY,) if gravity else ())
         self._store: DatasetStore | None = None
         self._lowdim: dict[str, np.ndarray] = {}
         self._observed: np.ndarray | None = None
