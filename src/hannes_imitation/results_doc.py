@@ -12,7 +12,7 @@ import shutil
 import time
 from pathlib import Path
 
-from .evaluate import format_rate
+from .evaluate import format_rate, wilson_interval
 from .pipeline import load_report
 from .provenance import caption_figure, machine_label, policy_label
 from .tasks import SCENARIO_TITLE, SCENARIOS
@@ -294,26 +294,61 @@ def _all_policies(out: Path) -> list[str]:
     return [*lines, ""]
 
 
-def _targets(out: Path) -> list[str]:
+def seed_reports(out: Path, name: str) -> dict[int, dict]:
+    """The evaluation `name` and its reruns at other evaluation seeds (`hannes eval --seed S
+    --out OUT/NAME_seedS`), by seed: a target is judged on all of them pooled, since one seed's
+    75 trials leave a 10-point interval."""
+    folders = [out / name, *sorted(out.glob(f"{name}_seed*"))]
+    reports = [load_report(out, folder.name) for folder in folders]
+    return {report["seed"]: report for report in reports if report is not None}
+
+
+def _pooled(reports: list[dict], scenario: str | None = None) -> dict:
+    """One rate over several reports' trials (all of them, or one scenario's), as `_cells`."""
+    entries = [
+        report["table"]["scenarios"].get(scenario) if scenario else report["table"]["overall"]
+        for report in reports
+    ]
+    successes = sum(entry["successes"] for entry in entries if entry)
+    trials = sum(entry["trials"] for entry in entries if entry)
+    rate = successes / trials if trials else None
+    return {
+        "successes": successes,
+        "trials": trials,
+        "rate": rate,
+        "ci95": list(wilson_interval(successes, trials)),
+    }
+
+
+def _seeds(seeds) -> str:
+    return f"evaluation seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, sorted(seeds)))}"
+
+
+def target_lines(out: Path) -> list[str]:
+    """The Targets section: each target judged on its evaluations at every seed, pooled."""
     lines = []
     for name, target in TARGETS.items():
-        report = load_report(out, name)
-        if report is None:
+        by_seed = seed_reports(out, name)
+        if not by_seed:
             continue
-        rate = report["table"]["overall"]["rate"] or 0.0
+        pooled = _pooled(list(by_seed.values()))
+        rate = pooled["rate"] or 0.0
         verdict = "met" if rate >= target else f"missed by {100 * (target - rate):.0f} points"
         lines.append(
-            f"- {name}: {100 * rate:.0f} % against a target of {100 * target:.0f} %: {verdict}."
+            f"- {name}: {format_rate(pooled, 'count')} ({_seeds(by_seed)}) against a target of "
+            f"{100 * target:.0f} %: {verdict}."
         )
-    policy, servo = load_report(out, "policy_unseen"), load_report(out, "visual_servo_unseen")
-    handover = [r and r["table"]["scenarios"].get("handover") for r in (policy, servo)]
-    if all(handover):
-        p, v = (h["rate"] or 0.0 for h in handover)
-        ahead = "ahead of" if p > v else "not ahead of"
-        lines.append(
-            f"- handover, unseen objects: the policy ({100 * p:.0f} %) is {ahead} the visual "
-            f"servo ({100 * v:.0f} %)."
-        )
+    policy, servo = seed_reports(out, "policy_unseen"), seed_reports(out, "visual_servo_unseen")
+    common = sorted(set(policy) & set(servo))  # the same scenes for both
+    if common:
+        p, v = (_pooled([reports[s] for s in common], "handover") for reports in (policy, servo))
+        if p["trials"] and v["trials"]:
+            ahead = "ahead of" if p["rate"] > v["rate"] else "not ahead of"
+            lines.append(
+                f"- handover, unseen objects ({_seeds(common)}): the policy "
+                f"({format_rate(p, 'count')}) is {ahead} the visual servo "
+                f"({format_rate(v, 'count')})."
+            )
     return [*lines, ""]
 
 
@@ -458,7 +493,7 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         *_all_policies(out),
         "### Targets",
         "",
-        *_targets(out),
+        *target_lines(out),
         "## Time per step",
         "",
         "| step | seconds |",

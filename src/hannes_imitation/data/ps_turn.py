@@ -17,9 +17,16 @@ from ..device import CONTROL_PERIOD_S, DOFS, WRIST_PS, wrist_ps_turn_deg
 from .schema import ACTION_KEYS
 from .store import DatasetStore
 
-#: the label key and fields of a recorded wrist disturbance (`sim/perturbation.py` writes it)
+#: the label key of a recorded wrist disturbance (`sim/perturbation.WristPerturbation` writes it)
 DISTURBANCE_LABEL = "wrist_perturbation"
 PS_ACTION_KEY = ACTION_KEYS[DOFS.index(WRIST_PS)]
+
+
+def in_disturbance(times_s, start_s: float, duration_s: float):
+    """Whether each time lies in the disturbance window [start, start + duration): the one rule
+    the simulation executes a disturbance by and a store's reader reads it back with."""
+    times_s = np.asarray(times_s)
+    return (times_s >= start_s) & (times_s < start_s + duration_s)
 
 
 def received_ps_commands(recorded: np.ndarray, label: dict) -> np.ndarray:
@@ -29,8 +36,8 @@ def received_ps_commands(recorded: np.ndarray, label: dict) -> np.ndarray:
     disturbance = label.get(DISTURBANCE_LABEL)
     if disturbance:
         times = np.arange(len(received)) * CONTROL_PERIOD_S
-        start, stop = disturbance["start_s"], disturbance["start_s"] + disturbance["duration_s"]
-        received[(times >= start) & (times < stop)] = disturbance["ps"]
+        window = in_disturbance(times, disturbance["start_s"], disturbance["duration_s"])
+        received[window] = disturbance["ps"]
     return received
 
 

@@ -24,6 +24,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..data.ps_turn import DISTURBANCE_LABEL, in_disturbance
 from ..device import WRIST_FE, WRIST_PS, WRIST_PS_DEG_PER_S_PER_UNIT, WRIST_PS_RANGE_DEG
 from .expert import CLOSES_BEFORE_ARRIVAL_S
 
@@ -38,7 +39,7 @@ class WristPerturbation:
     """One window of disturbed wrist commands: P/S driven at `ps` (units) and F/E offset by
     `fe_offset` units from `start_s` for `duration_s`."""
 
-    LABEL: ClassVar[str] = "wrist_perturbation"  # its key in the demonstration's label
+    LABEL: ClassVar[str] = DISTURBANCE_LABEL  # its key in the demonstration's label
 
     start_s: float
     duration_s: float
@@ -72,7 +73,7 @@ class WristPerturbation:
         )
 
     def active(self, time_s: float) -> bool:
-        return self.start_s <= time_s < self.start_s + self.duration_s
+        return bool(in_disturbance(time_s, self.start_s, self.duration_s))
 
     def executed(self, time_s: float, command: np.ndarray) -> np.ndarray:
         """The command the hand receives at `time_s` when the expert sends `command`
