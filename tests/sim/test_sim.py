@@ -12,8 +12,10 @@ from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.device import (
     CAMERA,
+    WRIST_PS,
     WRIST_PS_DEG_PER_S_PER_UNIT,
     wrist_fe_deg,
+    wrist_ps_turn_deg,
 )
 from hannes_imitation.errors import HannesError
 from hannes_imitation.sim.collect import collect
@@ -173,6 +175,23 @@ def test_gym_env_spaces_and_async_vector_env():
         assert obs["image"].shape == (2, 96, 128, 3)
     finally:
         vector.close()
+
+
+def test_gym_env_observes_the_dead_reckoned_ps_turn_beside_the_true_angle():
+    env = _make_env()
+    obs, _ = env.reset(seed=3)
+    assert obs["ps_turn_deg"][0] == 0.0
+    sim = env.unwrapped.sim
+    start_deg = np.degrees(sim.ps_angle)
+    velocity = WRIST_PS.low if start_deg > 0 else WRIST_PS.high  # 45 degrees, clear of a stop
+    for _ in range(10):  # twice the joint's bound asked: the hand receives the bound
+        obs, *_ = env.step(np.array([0.0, 50.0, 2 * velocity]))
+    assert obs["ps_turn_deg"][0] == pytest.approx(10 * wrist_ps_turn_deg(velocity))
+    # the wrist follows within its servo's lag
+    assert np.degrees(sim.ps_angle) - start_deg == pytest.approx(obs["ps_turn_deg"][0], abs=10)
+    obs, _ = env.reset(seed=4)
+    assert obs["ps_turn_deg"][0] == 0.0
+    env.close()
 
 
 def test_bad_scenario_or_object_is_a_clear_error(tmp_path, capsys):

@@ -1,7 +1,9 @@
 """The simulated grasp as a gymnasium environment (`HannesGrasp-v0`).
 
-Observations are what the device gives (the 128x96 palm image and the two encoders), actions are
-device commands ([hand, F/E, P/S velocity] in device units), one step is one 20 Hz control tick.
+Observations are what the device gives (the 128x96 palm image and the two encoders) and the P/S
+turn since the episode began, dead-reckoned from the P/S commands sent as the controller does
+(`ps_turn_deg`, a policy's input with `ps_turn_input`: P/S has no encoder); actions are device
+commands ([hand, F/E, P/S velocity] in device units), one step is one 20 Hz control tick.
 The reward is 1 on the tick the grasp counts as a success, which also ends the episode; the 10 s
 limit truncates it. Scenario and object are chosen per episode through `reset(options=...)` or
 fixed at construction. The simulation (and its renderer) is built in `reset`, never in
@@ -15,7 +17,15 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ..device import CAMERA, CONTROL_PERIOD_S, CONTROL_RATE_HZ, DOFS, ENCODED_DOFS
+from ..device import (
+    CAMERA,
+    CONTROL_PERIOD_S,
+    CONTROL_RATE_HZ,
+    DOFS,
+    ENCODED_DOFS,
+    WRIST_PS,
+    wrist_ps_turn_deg,
+)
 from ..tasks import SCENARIOS, SEEN_OBJECTS
 from .env import EPISODE_SECONDS, GraspSim, Observation
 
@@ -38,6 +48,7 @@ class HannesGraspEnv(gym.Env):
                     np.array([d.high for d in ENCODED_DOFS], np.float32) + 5,
                     dtype=np.float32,
                 ),
+                "ps_turn_deg": gym.spaces.Box(-np.inf, np.inf, (1,), dtype=np.float32),
             }
         )
         self.action_space = gym.spaces.Box(
@@ -47,6 +58,7 @@ class HannesGraspEnv(gym.Env):
         )
         self.max_episode_steps = round(EPISODE_SECONDS / CONTROL_PERIOD_S)
         self.sim: GraspSim | None = None
+        self.ps_turn_deg = 0.0
 
     def _obs(self, observation: Observation) -> dict:
         encoders = np.clip(
@@ -54,7 +66,8 @@ class HannesGraspEnv(gym.Env):
             self.observation_space["encoders"].low,
             self.observation_space["encoders"].high,
         ).astype(np.float32)
-        return {"image": observation.image, "encoders": encoders}
+        turn = np.array([self.ps_turn_deg], np.float32)
+        return {"image": observation.image, "encoders": encoders, "ps_turn_deg": turn}
 
     def _info(self) -> dict:
         status = self.sim.status
@@ -74,11 +87,15 @@ class HannesGraspEnv(gym.Env):
         if self.sim is not None:
             self.sim.close()
         self.sim = GraspSim(str(scenario), str(obj), int(self.np_random.integers(2**31)))
+        self.ps_turn_deg = 0.0
         return self._obs(self.sim.observe()), self._info()
 
     def step(self, action):
         was_success = self.sim.status.success
-        observation = self.sim.step(np.asarray(action, dtype=np.float64))
+        action = np.asarray(action, dtype=np.float64)
+        ps = float(np.clip(action[DOFS.index(WRIST_PS)], WRIST_PS.low, WRIST_PS.high))
+        self.ps_turn_deg += wrist_ps_turn_deg(ps)  # the velocity the hand receives, one tick
+        observation = self.sim.step(action)
         success = self.sim.status.success and not was_success
         return (self._obs(observation), float(success), success, self.sim.done, self._info())
 
