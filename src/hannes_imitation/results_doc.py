@@ -320,8 +320,13 @@ def _pooled(reports: list[dict], scenario: str | None = None) -> dict:
     }
 
 
-def _seeds(seeds) -> str:
-    return f"evaluation seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, sorted(seeds)))}"
+def _over_seeds(entry: dict, seeds) -> str:
+    """'79 % [74–84], 238/300, evaluation seeds 1000, 2000'."""
+    listed = ", ".join(map(str, sorted(seeds)))
+    return (
+        f"{format_rate(entry, 'range')}, {entry['successes']}/{entry['trials']}, "
+        f"evaluation seed{'s' if len(seeds) > 1 else ''} {listed}"
+    )
 
 
 def target_lines(out: Path) -> list[str]:
@@ -333,9 +338,9 @@ def target_lines(out: Path) -> list[str]:
             continue
         pooled = _pooled(list(by_seed.values()))
         rate = pooled["rate"] or 0.0
-        verdict = "met" if rate >= target else f"missed by {100 * (target - rate):.0f} points"
+        verdict = "met" if rate >= target else f"missed by {100 * (target - rate):.1f} points"
         lines.append(
-            f"- {name}: {format_rate(pooled, 'count')} ({_seeds(by_seed)}) against a target of "
+            f"- {name}: {_over_seeds(pooled, by_seed)}, against a target of "
             f"{100 * target:.0f} %: {verdict}."
         )
     policy, servo = seed_reports(out, "policy_unseen"), seed_reports(out, "visual_servo_unseen")
@@ -345,9 +350,9 @@ def target_lines(out: Path) -> list[str]:
         if p["trials"] and v["trials"]:
             ahead = "ahead of" if p["rate"] > v["rate"] else "not ahead of"
             lines.append(
-                f"- handover, unseen objects ({_seeds(common)}): the policy "
-                f"({format_rate(p, 'count')}) is {ahead} the visual servo "
-                f"({format_rate(v, 'count')})."
+                f"- handover, unseen objects, on the same scenes: the policy "
+                f"({_over_seeds(p, common)}) is {ahead} the visual servo "
+                f"({format_rate(v, 'range')}, {v['successes']}/{v['trials']})."
             )
     return [*lines, ""]
 

@@ -31,15 +31,17 @@ def test_targets_pool_the_seeds_and_compare_the_handover_on_common_seeds(tmp_pat
     assert sorted(seed_reports(tmp_path, "policy_unseen")) == [1000, 2000, 3000]
     lines = target_lines(tmp_path)
     # (61 + 57 + 75) / 225 = 86 %; seed 1000 alone (81 %) and 2000 alone (76 %) would differ
-    assert "- policy_unseen: 86 % (193/225) (evaluation seeds 1000, 2000, 3000)" in lines[0]
-    assert lines[0].endswith(": met.")
+    assert lines[0] == (
+        "- policy_unseen: 86 % [81–90], 193/225, evaluation seeds 1000, 2000, 3000, against a "
+        "target of 80 %: met."
+    )
     # the handover on the seeds both were run at: 41/50 against 40/50, seed 3000 left out
     assert lines[1] == (
-        "- handover, unseen objects (evaluation seeds 1000, 2000): the policy (82 % (41/50)) "
-        "is ahead of the visual servo (80 % (40/50))."
+        "- handover, unseen objects, on the same scenes: the policy (82 % [69–90], 41/50, "
+        "evaluation seeds 1000, 2000) is ahead of the visual servo (80 % [67–89], 40/50)."
     )
 
 
 def test_a_missed_target_says_by_how_much(tmp_path):
     _report(tmp_path, "policy_seen", 1000, (150, 225), (40, 75))
-    assert target_lines(tmp_path)[0].endswith("against a target of 85 %: missed by 18 points.")
+    assert target_lines(tmp_path)[0].endswith("against a target of 85 %: missed by 18.3 points.")
