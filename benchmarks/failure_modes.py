@@ -143,6 +143,11 @@ def report_parser(doc: str, inputs: str, inputs_help: str, title: str):
     return parser
 
 
+def named(specs: list[str]) -> dict[str, str]:
+    """`NAME=VALUE` command-line inputs, by name, in their order."""
+    return {name: value for name, _, value in (spec.partition("=") for spec in specs)}
+
+
 def write_report(text: str, path: Path | None) -> None:
     """Print a report's Markdown table, and write it to `--table` where one was given."""
     if path:

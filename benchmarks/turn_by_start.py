@@ -21,7 +21,7 @@ from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
-from failure_modes import report_parser, save_figure, write_report
+from failure_modes import named, report_parser, save_figure, write_report
 from matplotlib import pyplot as plt
 from wrist_choice import preset
 
@@ -121,10 +121,7 @@ def main() -> None:
         "Diffusion Policy: where P/S went, by its start off the plan",
     )
     args = parser.parse_args()
-    groups = {}
-    for spec in args.groups:
-        name, _, folders = spec.partition("=")
-        groups[name] = trials(folders)
+    groups = {name: trials(folders) for name, folders in named(args.groups).items()}
     figure(groups, args.out, args.title)
     write_report(table(groups), args.table)
 

@@ -22,7 +22,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from failure_modes import report_parser, save_figure, write_report
+from failure_modes import named, report_parser, save_figure, write_report
 
 GROUPS = ("seen", "unseen", "user")
 TOP_PLAN_DEG = 45.0  # a plan nearer 90° than 0°: the palm-down preset of a top grasp
@@ -111,10 +111,7 @@ def main() -> None:
         "Diffusion Policy: wrist right when closing, per preset (dashed: 90 %)",
     )
     args = parser.parse_args()
-    runs = {}
-    for spec in args.runs:
-        name, _, folder = spec.partition("=")
-        runs[name] = counts(Path(folder))
+    runs = {name: counts(Path(folder)) for name, folder in named(args.runs).items()}
     figure(runs, args.out, args.title + "\n(numbers: trials per bar)")
     write_report(table(runs), args.table)
 
