@@ -3,6 +3,7 @@ holds for any command the safety filter lets through, and user objects can be ev
 
 import json
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -10,6 +11,7 @@ from hannes_imitation.cli import main
 from hannes_imitation.evaluate import TrialJob, run_trial
 from hannes_imitation.sim.env import GraspSim
 from hannes_imitation.sim.expert import ScriptedExpert
+from hannes_imitation.sim.scene import OBJECT_BODY
 from hannes_imitation.sim.user import WAIT_TIMEOUT_S
 
 HALF_OPEN = 50.0
@@ -148,3 +150,24 @@ def test_eval_takes_user_objects_and_rejects_a_bad_file(tmp_path, capsys):
         [*args, "--objects-file", str(tmp_path / "nope.json"), "--out", str(tmp_path / "x")]
     )
     assert code == 2 and "cannot read objects file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["025_mug", "004_sugar_box"])
+def test_the_partners_palm_stays_under_a_tilted_objects_base(name):
+    """The handover's object is held tilted; the palm holding it tilts with it. A level palm
+    sank up to a centimetre into the base and showed through the mug's bottom in the palm
+    camera's frames (finding 48)."""
+    deepest, steepest = 0.0, 0.0
+    for seed in range(8):
+        sim = GraspSim("handover", name, seed, camera=False)
+        m, d = sim.model, sim.data
+        palm = m.geom("partner_palm").id
+        body = m.body(OBJECT_BODY).id
+        steepest = max(steepest, np.hypot(sim.scene.tilt_roll, sim.scene.tilt_pitch))
+        for geom in np.flatnonzero(m.geom_bodyid == body):
+            fromto = np.zeros(6)
+            distance = mujoco.mj_geomDistance(m, d, palm, int(geom), 0.05, fromto)
+            deepest = min(deepest, distance)
+        sim.close()
+    assert steepest > 0.15  # radians: scenes as tilted as the handover's get
+    assert deepest > -1e-3

@@ -26,6 +26,7 @@ from .objects import ObjectSpec, add_object, mesh_vertices
 
 OBJECT_BODY = "object"
 PARTNER_HAND = "partner_hand"
+PARTNER_PALM_HALF_THICKNESS = 0.012  # m
 HANDOVER_WELD = "handover_grip"
 TABLE_HEIGHT = 0.75
 SHELF_HEIGHT = 1.02
@@ -138,8 +139,13 @@ def _shelf(spec: mujoco.MjSpec, rng: np.random.Generator) -> float:
     return SHELF_HEIGHT
 
 
-def _partner(spec: mujoco.MjSpec, rng: np.random.Generator, hand_pos: np.ndarray) -> None:
-    """A standing partner facing the user, and clutter behind; only the hand touches anything."""
+def _partner(
+    spec: mujoco.MjSpec, rng: np.random.Generator, hand_pos: np.ndarray, tilt: np.ndarray
+) -> None:
+    """A standing partner facing the user, and clutter behind; only the hand touches anything.
+    The hand holds the object on its palm tilted as the object is (`tilt`, a quaternion), the
+    palm's top in the object's base plane: a level palm under a tilted object would sink into
+    its base, and show through the bottom of an open container."""
     world = spec.worldbody
     shirt = [*rng.uniform(0.1, 0.8, 3), 1]
     skin = [*(np.array([0.87, 0.68, 0.55]) * rng.uniform(0.7, 1.05)), 1]
@@ -163,14 +169,13 @@ def _partner(spec: mujoco.MjSpec, rng: np.random.Generator, hand_pos: np.ndarray
             material=material,
         )
         geom.contype = geom.conaffinity = 0
-    hand = world.add_body(
-        name=PARTNER_HAND, pos=list(hand_pos - np.array([0, 0, 0.012])), mocap=True
-    )
-    _box(hand, "partner_palm", (0.02, 0.0, 0.0), (0.05, 0.045, 0.012), white, "skin", False)
+    hand = world.add_body(name=PARTNER_HAND, pos=list(hand_pos), quat=list(tilt), mocap=True)
+    half = PARTNER_PALM_HALF_THICKNESS
+    _box(hand, "partner_palm", (0.02, 0.0, -half), (0.05, 0.045, half), white, "skin", False)
     arm = hand.add_geom(
         name="partner_forearm",
         type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-        fromto=[0.07, 0, 0, 0.38, 0.1, 0.05],
+        fromto=[0.07, 0, -half, 0.38, 0.1, 0.05 - half],
         size=[0.035, 0, 0],
         rgba=white,
         material="shirt",  # a sleeve
@@ -212,7 +217,7 @@ def build_scene(
     else:
         support = rng.uniform(*HANDOVER_HEIGHT)
         roll, pitch = rng.uniform(-0.25, 0.25), rng.uniform(-0.2, 0.2)
-        _partner(spec, rng, np.array([x, y, support]))
+        _partner(spec, rng, np.array([x, y, support]), _quat_from_euler(roll, pitch, 0.0))
     quat = _quat_from_euler(roll, pitch, yaw)
     pos = np.array([x, y, support + 0.0005])
     add_object(
