@@ -322,6 +322,14 @@ def run_trial(job: TrialJob) -> TrialOutcome:
     )
 
 
+def rate_entry(successes: int, trials: int) -> dict:
+    """A success rate as the report's table holds it: the counts, the rate (None where nothing
+    was tried) and its 95 % Wilson interval."""
+    low, high = wilson_interval(successes, trials)
+    rate = successes / trials if trials else None
+    return {"successes": successes, "trials": trials, "rate": rate, "ci95": [low, high]}
+
+
 def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
     """Successes over all trials per (object, scenario), per scenario and overall. A trial whose
     physics went wrong (`sim_invalid`) is a failure in every rate, never left out: a simulation
@@ -329,9 +337,7 @@ def _cells(outcomes: Sequence[TrialOutcome], scenarios, objects) -> dict:
 
     def count(members, key=None):
         k = sum(not o.sim_invalid and (bool(o.extra[key]) if key else o.success) for o in members)
-        n = len(members)
-        lo, hi = wilson_interval(k, n)
-        return {"successes": k, "trials": n, "rate": k / n if n else None, "ci95": [lo, hi]}
+        return rate_entry(k, len(members))
 
     return {
         "cells": {

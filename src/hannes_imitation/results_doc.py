@@ -12,7 +12,7 @@ import shutil
 import time
 from pathlib import Path
 
-from .evaluate import format_rate, wilson_interval
+from .evaluate import format_rate, rate_entry
 from .pipeline import load_report
 from .provenance import caption_figure, machine_label, policy_label
 from .tasks import SCENARIO_TITLE, SCENARIOS
@@ -309,15 +309,10 @@ def _pooled(reports: list[dict], scenario: str | None = None) -> dict:
         report["table"]["scenarios"].get(scenario) if scenario else report["table"]["overall"]
         for report in reports
     ]
-    successes = sum(entry["successes"] for entry in entries if entry)
-    trials = sum(entry["trials"] for entry in entries if entry)
-    rate = successes / trials if trials else None
-    return {
-        "successes": successes,
-        "trials": trials,
-        "rate": rate,
-        "ci95": list(wilson_interval(successes, trials)),
-    }
+    return rate_entry(
+        sum(entry["successes"] for entry in entries if entry),
+        sum(entry["trials"] for entry in entries if entry),
+    )
 
 
 def _over_seeds(entry: dict, seeds) -> str:

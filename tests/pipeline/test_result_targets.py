@@ -2,23 +2,13 @@
 
 import json
 
-from hannes_imitation.evaluate import wilson_interval
+from hannes_imitation.evaluate import rate_entry
 from hannes_imitation.results_doc import seed_reports, target_lines
-
-
-def _entry(successes: int, trials: int) -> dict:
-    rate = successes / trials
-    return {
-        "successes": successes,
-        "trials": trials,
-        "rate": rate,
-        "ci95": list(wilson_interval(successes, trials)),
-    }
 
 
 def _report(out, folder: str, seed: int, overall: tuple[int, int], handover: tuple[int, int]):
     (out / folder).mkdir(parents=True)
-    table = {"overall": _entry(*overall), "scenarios": {"handover": _entry(*handover)}}
+    table = {"overall": rate_entry(*overall), "scenarios": {"handover": rate_entry(*handover)}}
     (out / folder / "results.json").write_text(json.dumps({"seed": seed, "table": table}))
 
 

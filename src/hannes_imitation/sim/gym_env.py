@@ -17,15 +17,8 @@ from typing import ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ..device import (
-    CAMERA,
-    CONTROL_PERIOD_S,
-    CONTROL_RATE_HZ,
-    DOFS,
-    ENCODED_DOFS,
-    WRIST_PS,
-    wrist_ps_turn_deg,
-)
+from ..control.controller import WristTurnSum
+from ..device import CAMERA, CONTROL_PERIOD_S, CONTROL_RATE_HZ, DOFS, ENCODED_DOFS
 from ..tasks import SCENARIOS, SEEN_OBJECTS
 from .env import EPISODE_SECONDS, GraspSim, Observation
 
@@ -58,7 +51,7 @@ class HannesGraspEnv(gym.Env):
         )
         self.max_episode_steps = round(EPISODE_SECONDS / CONTROL_PERIOD_S)
         self.sim: GraspSim | None = None
-        self.ps_turn_deg = 0.0
+        self.wrist_turn = WristTurnSum()
 
     def _obs(self, observation: Observation) -> dict:
         encoders = np.clip(
@@ -66,7 +59,7 @@ class HannesGraspEnv(gym.Env):
             self.observation_space["encoders"].low,
             self.observation_space["encoders"].high,
         ).astype(np.float32)
-        turn = np.array([self.ps_turn_deg], np.float32)
+        turn = np.array([self.wrist_turn.at(self.sim.time)], np.float32)
         return {"image": observation.image, "encoders": encoders, "ps_turn_deg": turn}
 
     def _info(self) -> dict:
@@ -87,15 +80,15 @@ class HannesGraspEnv(gym.Env):
         if self.sim is not None:
             self.sim.close()
         self.sim = GraspSim(str(scenario), str(obj), int(self.np_random.integers(2**31)))
-        self.ps_turn_deg = 0.0
+        self.wrist_turn = WristTurnSum()
         return self._obs(self.sim.observe()), self._info()
 
     def step(self, action):
         was_success = self.sim.status.success
-        action = np.asarray(action, dtype=np.float64)
-        ps = float(np.clip(action[DOFS.index(WRIST_PS)], WRIST_PS.low, WRIST_PS.high))
-        self.ps_turn_deg += wrist_ps_turn_deg(ps)  # the velocity the hand receives, one tick
-        observation = self.sim.step(action)
+        # the controller's sum, of the command as the simulation clamps it to the bounds
+        received = np.clip(action, self.action_space.low, self.action_space.high)
+        self.wrist_turn.sent(self.sim.time, received)
+        observation = self.sim.step(np.asarray(action, dtype=np.float64))
         success = self.sim.status.success and not was_success
         return (self._obs(observation), float(success), success, self.sim.done, self._info())
 
