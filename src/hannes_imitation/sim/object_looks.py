@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass
-from functools import cache
+from functools import cache, lru_cache
 
 import cv2
 import fast_simplification
@@ -23,6 +23,9 @@ from .appearance import add_material, fbm, noise, shade, to_uint8
 
 SCAN_FACES = 6000  # faces a scan keeps for rendering
 ATLAS = 1024  # texture size (px): about 0.3 mm per texel on a 20 cm label
+# per-process caches of what is made per object and size: bounded, because a height swap
+# stretches each demonstration's object to a size of its own (an atlas is 3 MB)
+SIZED_LOOKS_CACHED = 32
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 WORDS = [
     "net",
@@ -297,9 +300,9 @@ def _ball(rng, look: Look) -> np.ndarray:
     return atlas
 
 
-@cache
+@lru_cache(maxsize=SIZED_LOOKS_CACHED)
 def print_image(name: str, look: Look, half: tuple) -> np.ndarray:
-    """The object's texture atlas (ATLAS x ATLAS RGB), made once per object and process."""
+    """The object's texture atlas (ATLAS x ATLAS RGB), made once per object and size."""
     rng = _rng(name)
     if look.mapping == "box":
         return _box_atlas(rng, look, np.array(half))
@@ -377,14 +380,14 @@ def _scan(path: str) -> tuple[np.ndarray, np.ndarray]:
     return vert, model.mesh_face.copy()
 
 
-@cache
+@lru_cache(maxsize=SIZED_LOOKS_CACHED)
 def _placed_scan(
     path: str, placement: tuple, half: tuple, stretch: float = 1.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """The scan in the object frame, scaled to `half` and decimated: made once per object and
-    process, as the scene is built for every trial (the decimation alone costs about 25 ms).
-    The fit to `half` is kept within 30 % per axis; `stretch` (a height swap) scales the
-    heights beyond it."""
+    size, as the scene is built for every trial (the decimation alone costs about 25 ms). The fit
+    to `half` is kept within 30 % per axis; `stretch` (a height swap) scales the heights
+    beyond it."""
     vert, faces = _scan(path)
     pos, quat, mesh_half = placement
     rot = np.zeros(9)
