@@ -154,13 +154,15 @@ def training_frames(saved, extra: list) -> tuple[np.ndarray, np.ndarray, np.ndar
     return np.concatenate(frames), np.concatenate(distances), np.concatenate(episodes)
 
 
-def frame_pairs(frames: np.ndarray, episode: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(T, 2, h, w, 3) probe-sized frames: each step's frame PAIR_LAG steps earlier in its own
+def frame_pairs(
+    frames: np.ndarray, episode: np.ndarray, size: tuple[int, int], lag: int = PAIR_LAG
+) -> np.ndarray:
+    """(T, 2, h, w, 3) probe-sized frames: each step's frame `lag` steps earlier in its own
     episode (its first frame where the approach is younger) and its own."""
     small = np.stack([cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames])
     steps = np.arange(len(small))
     first = np.searchsorted(episode, episode)  # episodes are stored one after another
-    earlier = np.maximum(steps - PAIR_LAG, first)
+    earlier = np.maximum(steps - lag, first)
     return np.stack([small[earlier], small], axis=1)
 
 

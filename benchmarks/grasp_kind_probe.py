@@ -80,9 +80,10 @@ def demo_side_grasp(label: dict) -> bool:
     return side_grasp(label["object"])
 
 
-def approach_pairs(path: Path) -> dict[str, np.ndarray]:
-    """Every approach step's probe pair, with its episode's object, its label (side grasp) and
-    how long before the expert's closing onset it is (s)."""
+def approach_pairs(path: Path, lag: int = PAIR_LAG) -> dict[str, np.ndarray]:
+    """Every approach step's probe pair (its frame and the one `lag` steps before), with its
+    episode's object, its label (side grasp) and how long before the expert's closing onset it
+    is (s)."""
     store = DatasetStore(path)
     frames, objects, side, before, episode, turn, gravity = [], [], [], [], [], [], []
     for e, label in enumerate(tqdm(store.labels, desc=f"read {path.name}", unit="demo")):
@@ -101,7 +102,7 @@ def approach_pairs(path: Path) -> dict[str, np.ndarray]:
         episode += [e] * len(images)
     episode = np.array(episode)
     return {
-        "pairs": frame_pairs(np.concatenate(frames), episode, SIZE),
+        "pairs": frame_pairs(np.concatenate(frames), episode, SIZE, lag),
         "object": np.array(objects),
         "side": np.array(side),
         "before_s": np.concatenate(before),
@@ -200,7 +201,7 @@ def scores(tests: dict, models: list) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--plain", type=Path, required=True, help="the 15 objects' store")
+    parser.add_argument("--plain", type=Path, help="the 15 objects' store")
     parser.add_argument("--object-hue", type=Path, help="... collected with hues")
     parser.add_argument("--height-swap", type=Path, help="... collected with height swaps")
     parser.add_argument("--height-swap-hue", type=Path, help="... with height swaps and hues")
@@ -210,19 +211,26 @@ def main() -> None:
     parser.add_argument("--table", type=Path, required=True, help="the table (Markdown)")
     parser.add_argument("--target", choices=("kind", "turn"), default="kind")
     parser.add_argument("--roll", action="store_true", help="give the probe the camera's roll")
+    parser.add_argument(
+        "--lag", type=int, default=PAIR_LAG, help="control periods between the two frames"
+    )
     args = parser.parse_args()
-    plain = for_target(approach_pairs(args.plain), args.target)
-    tests = {p.stem: for_target(approach_pairs(p), args.target) for p in args.test}
-    arms = {"plain": (plain, False)}
-    if not args.no_frame_hue:
-        arms["frame hue"] = (plain, True)
+    if not (args.plain or args.object_hue or args.height_swap or args.height_swap_hue):
+        parser.error("give at least one training store")
+    tests = {p.stem: for_target(approach_pairs(p, args.lag), args.target) for p in args.test}
+    arms = {}
+    if args.plain:
+        plain = for_target(approach_pairs(args.plain, args.lag), args.target)
+        arms["plain"] = (plain, False)
+        if not args.no_frame_hue:
+            arms["frame hue"] = (plain, True)
     for arm, store in (
         ("object hue", args.object_hue),
         ("height swap", args.height_swap),
         ("height swap + hue", args.height_swap_hue),
     ):
         if store:
-            arms[arm] = (for_target(approach_pairs(store), args.target), False)
+            arms[arm] = (for_target(approach_pairs(store, args.lag), args.target), False)
     results, seconds = {}, {}
     for arm, (data, frame_hue) in arms.items():
         started = time.perf_counter()
@@ -232,12 +240,14 @@ def main() -> None:
         ]
         seconds[arm] = (time.perf_counter() - started) / len(SEEDS)
         results[arm] = scores(tests, models)
-    objects = list(results["plain"])
+    first = next(iter(arms))
+    objects = list(results[first])
     what, frames = WHAT[args.target]
     heading = what[0].upper() + what[1:] + (", the camera's roll given," if args.roll else "")
     columns = ["all", *(f"{lo:g}-{hi:g} s" for lo, hi in BINS_S)]
     lines = [
-        f"{heading} read from two palm frames 0.2 s apart (64x48), {TRAIN_STEPS} probe "
+        f"{heading} read from two palm frames {args.lag * CONTROL_PERIOD_S:g} s apart (64x48), "
+        f"{TRAIN_STEPS} probe "
         f"steps, {len(SEEDS)} probe seeds pooled; share of {frames} right, in time before the "
         "expert's closing onset. Train: " + ", ".join(f"{a} {s:.0f} s" for a, s in seconds.items()),
         "",
@@ -248,7 +258,7 @@ def main() -> None:
         row = [f"{100 * results[a][obj][c]:.0f} %" for a in arms for c in columns]
         kind = "side" if side_grasp(obj) else "top"
         lines.append(
-            f"| {obj} | {results['plain'][obj]['test']} | {kind} | " + " | ".join(row) + " |"
+            f"| {obj} | {results[first][obj]['test']} | {kind} | " + " | ".join(row) + " |"
         )
     for name in tests:
         for arm in arms:
@@ -277,7 +287,7 @@ def main() -> None:
     ax.axhline(50, color="grey", lw=0.8, ls=":")
     ax.set_ylabel(f"{frames} right (%)", fontsize=8)
     ax.set_title(
-        f"{heading} from two palm frames (pair lag {PAIR_LAG} steps),\nprobe trained on "
+        f"{heading} from two palm frames (pair lag {args.lag} steps),\nprobe trained on "
         f"the 15 seen objects' demos: {', '.join(arms)}",
         fontsize=9,
     )
