@@ -5,8 +5,9 @@ Among the paper's 15 seen objects the three taken from the side are white, blue 
 white-and-yellow, while the yellow power drill, pear and tennis ball are taken from the top, so a
 new yellow bottle (the mustard bottle, a side grasp) may look like a top grasp. This trains the
 small probe CNN of `bench_observability.py` (two frames 0.2 s apart at 64x48, as the policy sees
-them) to tell the grasp kind (`sim.grasp.taken_from_side`) from the approach frames of expert
-demonstrations (from the start of the trial to the expert's closing onset), in these arms:
+them; `--lag` sets another spacing) to tell the grasp kind (`sim.grasp.taken_from_side`) from
+the approach frames of expert demonstrations (from the start of the trial to the expert's
+closing onset), in these arms:
 
 - `plain`: a store of the 15 objects in their own colours;
 - `frame hue`: the same store, each training pair's hue turned at random, whole frame
@@ -247,9 +248,9 @@ def main() -> None:
     columns = ["all", *(f"{lo:g}-{hi:g} s" for lo, hi in BINS_S)]
     lines = [
         f"{heading} read from two palm frames {args.lag * CONTROL_PERIOD_S:g} s apart (64x48), "
-        f"{TRAIN_STEPS} probe "
-        f"steps, {len(SEEDS)} probe seeds pooled; share of {frames} right, in time before the "
-        "expert's closing onset. Train: " + ", ".join(f"{a} {s:.0f} s" for a, s in seconds.items()),
+        f"{TRAIN_STEPS} probe steps, {len(SEEDS)} probe seeds pooled; share of {frames} right, "
+        "in time before the expert's closing onset. Train: "
+        + ", ".join(f"{a} {s:.0f} s" for a, s in seconds.items()),
         "",
         "| object | test | kind | " + " | ".join(f"{a}: {c}" for a in arms for c in columns) + " |",
         "|---|---|---|" + "---|" * (len(arms) * len(columns)),
