@@ -376,6 +376,23 @@ def _policy_paragraph(out: Path, plan: dict) -> list[str]:
     ]
 
 
+def _optimisation_time(out: Path) -> list[str]:
+    """Training's optimisation summed over its epochs from the history, which keeps every
+    epoch of a resumed run; `timings.json` times only the process that finished the stage."""
+    path = out / "run" / "history.jsonl"
+    if not path.exists():
+        return []
+    epochs = [json.loads(line) for line in path.read_text().splitlines()]
+    seconds = sum((e["train_samples"] + e["train_padding"]) / e["samples_per_s"] for e in epochs)
+    return [
+        f"Training's optimisation, summed over its {len(epochs)} "
+        f"epoch{'s' * (len(epochs) != 1)} (from the run's "
+        f"`history.jsonl`, so resumed sessions included): **{seconds / 60:.0f} min**. The train "
+        "row above times only the process that finished the stage.",
+        "",
+    ]
+
+
 def _listed(items: list[str]) -> str:
     """'a', 'a and b', 'a, b and c'."""
     return " and ".join(filter(None, [", ".join(items[:-1]), items[-1]]))
@@ -500,6 +517,7 @@ def write_results(out: str | Path, docs: str | Path, machine: str) -> Path:
         "|---|---|",
         *(f"| {k} | {v:.0f} |" for k, v in timings.items()),
         "",
+        *_optimisation_time(out),
     ]
     docs.parent.mkdir(parents=True, exist_ok=True)
     docs.write_text("\n".join(lines))

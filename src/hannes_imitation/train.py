@@ -57,7 +57,7 @@ RUN_FILE, CONFIG_FILE, SPLIT_FILE, HISTORY_FILE = (
     "split.json",
     "history.jsonl",
 )
-LAST, BEST, STATE_FILE = "checkpoints/last", "checkpoints/best", "training_state.pt"
+LAST, BEST, STATE_FILE = "checkpoints/last", "checkpoints/best", "training_state.safetensors"
 VAL_SEED_OFFSET = 1_000_003  # validation noise: fixed per run, independent of training RNG
 PROCESS_GROUP_TIMEOUT_S = 2 * 3600  # the other processes wait while the main one validates
 

@@ -12,9 +12,11 @@ import numpy as np
 import pytest
 import zarr
 
+from hannes_imitation.control.controller import PS_INDEX as PS
 from hannes_imitation.control.controller import Controller, ControllerOptions
 from hannes_imitation.control.fakes import FakeCamera, FakeClock, FakeProsthesis, FaultyPolicy
 from hannes_imitation.control.trial_store import BLOCK_TICKS, TICK_ARRAYS, TrialStore, read_trials
+from hannes_imitation.device import wrist_ps_turn_deg
 from hannes_imitation.errors import HannesError
 
 
@@ -50,6 +52,10 @@ def test_trial_store_holds_what_was_sent(tmp_path):
     assert {written[k].shape[0] for k in TICK_ARRAYS} == {result.ticks}
     sent = np.array([c for _, c in prosthesis.sent[: result.ticks]])
     np.testing.assert_array_equal(first.arrays["command"], sent)
+    # each tick's turn: every earlier P/S command run until the next tick
+    steps = wrist_ps_turn_deg(sent[:-1, PS], np.diff(first.arrays["time"]))
+    np.testing.assert_allclose(first.arrays["ps_turn_deg"], np.r_[0.0, np.cumsum(steps)])
+    assert np.abs(first.arrays["ps_turn_deg"]).max() > 0
     assert first.arrays["image"].shape == (result.ticks, 96, 128, 3)
     assert first.arrays["chunk_actions"].shape[1:] == (7, 3)
     assert len(first.arrays["chunk_actions"]) == len(result.latencies_s)

@@ -71,6 +71,7 @@ def test_pipeline_runs_every_stage_resumes_and_writes_the_results_page(tmp_path,
         assert heading in text
     assert "| 013_apple |" in text and "/ 10/10" in text  # sim beside the paper's 10/10
     assert "not the paper preset's results" in text
+    assert "Training's optimisation, summed over its 1 epoch (" in text
     assert (
         "recovery demonstrations: 100 % with the wrist disturbed once, 50 % with the hand" in text
     )

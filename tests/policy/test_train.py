@@ -20,6 +20,7 @@ from hannes_imitation.extras import EXTRA_MODULES
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.precision import resolve_precision
+from hannes_imitation.training_state import read_state, write_state
 from hannes_imitation.train import (
     BEST,
     HISTORY_FILE,
@@ -79,12 +80,37 @@ def test_two_plus_two_epochs_equal_four(store, tmp_path):
     assert [h["train_loss"] for h in resumed.history] == pytest.approx(
         [h["train_loss"] for h in whole.history], rel=1e-5
     )
-    a = torch.load(tmp_path / "whole" / LAST / STATE_FILE, weights_only=True)
-    b = torch.load(tmp_path / "parts" / LAST / STATE_FILE, weights_only=True)
+    a = read_state(tmp_path / "whole" / LAST / STATE_FILE)
+    b = read_state(tmp_path / "parts" / LAST / STATE_FILE)
     for key, value in a["model"].items():
         torch.testing.assert_close(b["model"][key], value, rtol=1e-5, atol=1e-6)
     for x, y in zip(a["ema"]["shadow_params"], b["ema"]["shadow_params"], strict=True):
         torch.testing.assert_close(y, x, rtol=1e-5, atol=1e-6)
+
+
+def test_the_training_state_is_safetensors_and_loads_back_as_saved(tmp_path):
+    """No pickle: the file is safetensors (an 8-byte header length, then its JSON header), and
+    what the optimizer's state dict holds (int keys, tuples, None, inf) comes back typed."""
+    state = {
+        "optimizer": {"state": {0: {"step": torch.tensor(3.0)}}, "groups": [{"betas": (0.9, 1)}]},
+        "ema": None,
+        "best": float("inf"),
+        "rng_by_process": [{"torch": torch.arange(4, dtype=torch.uint8), "cuda": None}],
+        "history": [{"epoch": 1, "lr": 1e-4, "name": "x", "ok": True}],
+    }
+    path = tmp_path / STATE_FILE
+    write_state(path, state)
+    raw = path.read_bytes()
+    assert raw[8:9] == b"{" and int.from_bytes(raw[:8], "little") < len(raw)
+    back = read_state(path)
+    assert back["optimizer"]["state"][0]["step"].item() == 3.0
+    assert back["optimizer"]["groups"] == [{"betas": (0.9, 1)}]
+    assert back["ema"] is None and back["best"] == float("inf")
+    assert torch.equal(back["rng_by_process"][0]["torch"], torch.arange(4, dtype=torch.uint8))
+    assert back["history"] == state["history"]
+    with pytest.raises(TypeError, match="cannot hold"):
+        write_state(tmp_path / "bad", {"x": object()})
+    assert not (tmp_path / "bad").exists()
 
 
 def test_one_process_gets_the_plain_loaders_batches_in_the_seeded_order(store, tmp_path):
@@ -146,7 +172,7 @@ def test_hannes_train_under_accelerate_launch_with_two_processes(store, tmp_path
     # disjoint shards: every training window once, plus the fill-up of the short last batch
     assert record["train_samples"] == n_train
     assert record["train_padding"] == record["step"] * 16 - n_train
-    state = torch.load(run / LAST / STATE_FILE, weights_only=True)
+    state = read_state(run / LAST / STATE_FILE)
     rngs = [r["torch"] for r in state["rng_by_process"]]
     assert len(rngs) == 2 and not torch.equal(*rngs)  # each process its own noise
 
@@ -159,6 +185,7 @@ from accelerate.utils import gather_object
 import hannes_imitation.train as t
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.precision import resolve_precision
+from hannes_imitation.training_state import read_state, write_state
 from hannes_imitation.train import train
 
 modules, make = [], t._loss_module  # to compare the processes' weights after training
@@ -187,8 +214,8 @@ def test_two_processes_resume_exactly_and_one_process_can_continue(store, tmp_pa
     script.write_text(textwrap.dedent(RESUME_SCRIPT))
     done = _launch([str(script), str(store), str(tmp_path)])
     assert done.returncode == 0, done.stderr[-3000:]
-    a = torch.load(tmp_path / "whole" / LAST / STATE_FILE, weights_only=True)
-    b = torch.load(tmp_path / "parts" / LAST / STATE_FILE, weights_only=True)
+    a = read_state(tmp_path / "whole" / LAST / STATE_FILE)
+    b = read_state(tmp_path / "parts" / LAST / STATE_FILE)
     assert [h["train_loss"] for h in b["history"]] == pytest.approx(
         [h["train_loss"] for h in a["history"]], rel=1e-5
     )

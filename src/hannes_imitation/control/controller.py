@@ -115,6 +115,7 @@ class Tick:
     command: np.ndarray
     faults: list[str]
     user_dofs: list[int]
+    ps_turn_deg: float  # the P/S turn since the trial began, dead-reckoned (no encoder)
 
 
 @dataclass
@@ -303,7 +304,16 @@ class Controller:
                 result.ticks += 1
                 result.duration_s = now - start + CONTROL_PERIOD_S
                 self.on_tick(
-                    Tick(now, frame, state.encoders, proposed, command, faults, sorted(overrides))
+                    Tick(
+                        now,
+                        frame,
+                        state.encoders,
+                        proposed,
+                        command,
+                        faults,
+                        sorted(overrides),
+                        history.wrist_turn.at(now),
+                    )
                 )
                 tick_time += CONTROL_PERIOD_S
         except PolicyFailed as exc:

@@ -1,9 +1,10 @@
 """Trial stores: what the controller saw and sent, appended while the trial runs.
 
 One zarr (format 2) group per store, one subgroup per trial. Per tick: time, palm frame (and
-the raw frame when asked), encoders, the policy's proposed action, the command sent, the
-watchdog's faults and which DoFs the user drove; per chunk: its actions with the observation,
-request and ready times and the inference latency; the filter's intervention log. Ticks are
+the raw frame when asked), encoders, the policy's proposed action, the command sent, the P/S
+turn dead-reckoned from the commands (P/S has no encoder), the watchdog's faults and which DoFs
+the user drove; per chunk: its actions with the observation, request and ready times and the
+inference latency; the filter's intervention log. Ticks are
 written in whole blocks of `BLOCK_TICKS`, once at least `WRITE_EVERY_S` of wall time has passed
 since the last write; after each write the trial's `committed` attribute (one atomic file
 write) records how far every array is complete, and readers stop there. A process killed
@@ -48,6 +49,7 @@ TICK_ARRAYS = {  # name: (per-row shape, dtype)
     "command": ((len(DOFS),), "float64"),
     "user": ((len(DOFS),), "bool"),
     "faults": ((), "int64"),  # bit k: FAULTS[k]
+    "ps_turn_deg": ((), "float64"),  # dead-reckoned from the commands sent
 }
 RAW_ARRAY = ("raw_frame", (CAMERA.raw_shape, "uint8"))
 FAULTS = ("stale camera frame", "stale encoder reading", "inference overrun")
@@ -135,6 +137,7 @@ class TrialWriter:
             "faults": np.array(
                 [sum(1 << FAULTS.index(f) for f in t.faults if f in FAULTS) for t in ticks]
             ),
+            "ps_turn_deg": np.array([t.ps_turn_deg for t in ticks]),
         }
         if self.raw_frames:
             rows[RAW_ARRAY[0]] = np.stack([t.frame.raw for t in ticks])
