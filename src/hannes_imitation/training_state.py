@@ -81,7 +81,8 @@ def read_state(path: Path) -> dict:
 
     with safe_open(str(path), framework="pt", device="cpu") as f:
         structure = json.loads(f.metadata()[STRUCTURE_KEY])
-        return _decode(structure, {key: f.get_tensor(key) for key in f.keys()})
+        names = f.keys()  # a safe_open handle is not iterable
+        return _decode(structure, {name: f.get_tensor(name) for name in names})
 
 
 def _encode(value, tensors: dict) -> Any:

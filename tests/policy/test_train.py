@@ -20,7 +20,6 @@ from hannes_imitation.extras import EXTRA_MODULES
 from hannes_imitation.policy.checkpoint import load_policy
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.precision import resolve_precision
-from hannes_imitation.training_state import read_state, write_state
 from hannes_imitation.train import (
     BEST,
     HISTORY_FILE,
@@ -31,6 +30,7 @@ from hannes_imitation.train import (
     make_accelerator,
     train,
 )
+from hannes_imitation.training_state import read_state, write_state
 from hannes_imitation.validate import format_summary, validate
 
 from helpers.tiny_store import write_tiny_store
