@@ -43,6 +43,7 @@ from hannes_imitation.provenance import machine_label
 from hannes_imitation.sim.collect import run_demo
 from hannes_imitation.tasks import SCENARIOS, SEEN_OBJECTS
 from hannes_imitation.train import BEST, LAST, STATE_FILE, train
+from hannes_imitation.training_state import read_state
 
 STORE_DEMOS_PER_CELL = 1  # demos per (seen object, scenario) in the ablation store: 45 episodes
 HELD_OUT_OBJECTS = ("004_sugar_box", "013_apple", "021_bleach_cleanser", "044_flat_screwdriver")
@@ -219,13 +220,10 @@ def checkpoint_of(variant: Variant, out: Path) -> Path:
     folder = out / variant.name / "checkpoint"
     if folder.exists():
         return folder
-    import torch
-
     source = out / variant.source / "run"
     policy = load_policy(source / BEST)
     if variant.inference == "raw-weights":
-        state = torch.load(source / LAST / STATE_FILE, map_location="cpu", weights_only=True)
-        policy.load_state_dict(state["model"])
+        policy.load_state_dict(read_state(source / LAST / STATE_FILE)["model"])
     elif variant.inference == "ddim":
         from hannes_imitation.policy.diffusion import DiffusionPolicy
 

@@ -17,6 +17,7 @@ from hannes_imitation.device import CONTROL_PERIOD_S, DOFS, WRIST_PS, wrist_ps_a
 from hannes_imitation.evaluate import PS_TURNS, format_rate
 from hannes_imitation.folders import write_text_atomically
 from hannes_imitation.provenance import caption_figure, machine_label
+from hannes_imitation.train import optimisation_seconds
 
 ARRIVED_M = 0.005  # the held-out demos' arrival: the forearm within 5 mm of the grasp pose
 # variants whose P/S is drawn
@@ -182,13 +183,9 @@ def _plot_distance(results: list[dict], path: Path) -> None:
 
 
 def training_minutes(run: Path) -> float | None:
-    """Training time from the run's history: each epoch's samples over its measured rate (the
-    compute, whatever interruptions and resumes happened between epochs)."""
-    path = run / "history.jsonl"
-    if not path.exists():
-        return None
-    epochs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return sum(e["train_samples"] / e["samples_per_s"] for e in epochs) / 60
+    """Training time from the run's history (`train.optimisation_seconds`), in minutes."""
+    spent = optimisation_seconds(run)
+    return None if spent is None else spent[1] / 60
 
 
 def write_report(out: Path, page: Path, variants) -> None:

@@ -16,6 +16,7 @@ from .evaluate import format_rate, rate_entry
 from .pipeline import load_report
 from .provenance import caption_figure, machine_label, policy_label
 from .tasks import SCENARIO_TITLE, SCENARIOS
+from .train import optimisation_seconds
 from .validate import GRAVITY_READERS
 
 # The paper's Tables II and III (successes out of 10 on the physical hand) and Table IV (%).
@@ -377,18 +378,16 @@ def _policy_paragraph(out: Path, plan: dict) -> list[str]:
 
 
 def _optimisation_time(out: Path) -> list[str]:
-    """Training's optimisation summed over its epochs from the history, which keeps every
-    epoch of a resumed run; `timings.json` times only the process that finished the stage."""
-    path = out / "run" / "history.jsonl"
-    if not path.exists():
+    """Training's optimisation from the history, which keeps every epoch of a resumed run;
+    `timings.json` times only the process that finished the stage."""
+    spent = optimisation_seconds(out / "run")
+    if spent is None:
         return []
-    epochs = [json.loads(line) for line in path.read_text().splitlines()]
-    seconds = sum((e["train_samples"] + e["train_padding"]) / e["samples_per_s"] for e in epochs)
+    epochs, seconds = spent
     return [
-        f"Training's optimisation, summed over its {len(epochs)} "
-        f"epoch{'s' * (len(epochs) != 1)} (from the run's "
-        f"`history.jsonl`, so resumed sessions included): **{seconds / 60:.0f} min**. The train "
-        "row above times only the process that finished the stage.",
+        f"Training's optimisation, summed over its {epochs} epoch{'s' * (epochs != 1)} (from "
+        f"the run's `history.jsonl`, so resumed sessions included): **{seconds / 60:.0f} min**. "
+        "The train row above times only the process that finished the stage.",
         "",
     ]
 

@@ -68,6 +68,18 @@ def resumable(run_dir: Path) -> bool:
     return (run_dir / LAST / STATE_FILE).is_file()
 
 
+def optimisation_seconds(run_dir: Path) -> tuple[int, float] | None:
+    """Epochs and the seconds of their training loops, from the run's history: each epoch's
+    samples (padding included) over its measured rate, so every epoch counts whatever
+    interruptions and resumes came between them. None without a history."""
+    path = run_dir / HISTORY_FILE
+    if not path.exists():
+        return None
+    epochs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    seen = (e["train_samples"] + e.get("train_padding", 0) for e in epochs)
+    return len(epochs), sum(n / e["samples_per_s"] for n, e in zip(seen, epochs, strict=True))
+
+
 @dataclass
 class TrainResult:
     run_dir: Path

@@ -28,6 +28,7 @@ from hannes_imitation.train import (
     STATE_FILE,
     _Run,
     make_accelerator,
+    optimisation_seconds,
     train,
 )
 from hannes_imitation.training_state import read_state, write_state
@@ -77,6 +78,8 @@ def test_two_plus_two_epochs_equal_four(store, tmp_path):
     resumed = train(None, tmp_path / "parts", resume=True, progress=False)
 
     assert resumed.epochs_done == 4
+    epochs, seconds = optimisation_seconds(tmp_path / "parts")  # both sittings counted
+    assert epochs == 4 and seconds > 0
     assert [h["train_loss"] for h in resumed.history] == pytest.approx(
         [h["train_loss"] for h in whole.history], rel=1e-5
     )
