@@ -14,11 +14,11 @@ recipe's rate over its training seeds; `--pool` names the runs to pool).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from failure_modes import named, report_parser, save_figure, write_report
 from matplotlib import pyplot as plt
+from turn_by_start import trials as pooled_trials
 
 from hannes_imitation.evaluate import wilson_interval
 
@@ -30,9 +30,7 @@ def counts(spec: str) -> tuple[tuple[int, int], tuple[int, int] | None]:
     if "/" in spec and not Path(spec.split(",")[0]).exists():
         parts = [tuple(int(x) for x in part.split("/")) for part in spec.split(":")]
         return parts[0], parts[1] if len(parts) > 1 else None
-    trials = []
-    for folder in spec.split(","):
-        trials += json.loads((Path(folder) / "results.json").read_text())["trials"]
+    trials = pooled_trials(spec)
     lifted = [bool(t["success"]) and not t.get("sim_invalid") for t in trials]
     handover = [ok for ok, t in zip(lifted, trials, strict=True) if t["scenario"] == "handover"]
     return (sum(lifted), len(lifted)), (sum(handover), len(handover))
