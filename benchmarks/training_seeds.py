@@ -14,6 +14,7 @@ recipe's rate over its training seeds; `--pool` names the runs to pool).
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from failure_modes import named, report_parser, save_figure, write_report
@@ -23,11 +24,12 @@ from turn_by_start import trials as pooled_trials
 from hannes_imitation.evaluate import wilson_interval
 
 PANELS = ("all scenarios", "handover")
+RECORDED_COUNTS = re.compile(r"\d+/\d+(:\d+/\d+)?")  # K/N or K/N:K/N
 
 
 def counts(spec: str) -> tuple[tuple[int, int], tuple[int, int] | None]:
     """(lifted, trials) over every trial and over the handover's (None where not recorded)."""
-    if "/" in spec and not Path(spec.split(",")[0]).exists():
+    if RECORDED_COUNTS.fullmatch(spec):
         parts = [tuple(int(x) for x in part.split("/")) for part in spec.split(":")]
         return parts[0], parts[1] if len(parts) > 1 else None
     trials = pooled_trials(spec)

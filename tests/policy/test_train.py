@@ -188,7 +188,6 @@ from accelerate.utils import gather_object
 import hannes_imitation.train as t
 from hannes_imitation.policy.config import PolicyConfig
 from hannes_imitation.policy.precision import resolve_precision
-from hannes_imitation.training_state import read_state, write_state
 from hannes_imitation.train import train
 
 modules, make = [], t._loss_module  # to compare the processes' weights after training
