@@ -238,6 +238,7 @@ class _Run:
         import torch
         from torch.utils.data import DataLoader
 
+        from .data.ps_turn import turn_balance_weights
         from .data.windows import BatchWindows, WindowDataset
 
         c = self.config
@@ -266,7 +267,10 @@ class _Run:
             )
             workers, collate = c.num_workers, None
         sampler = None
-        if shuffle_seed is not None:
+        if shuffle_seed is not None and c.turn_balance > 0:
+            weights = turn_balance_weights(self.store, self.windows[part], c.turn_balance)
+            data, sampler = _Numbered(data), _EpochDraw(weights, shuffle_seed)
+        elif shuffle_seed is not None:
             data, sampler = _Numbered(data), _EpochPermutation(len(data), shuffle_seed)
         return DataLoader(
             data,
@@ -292,11 +296,32 @@ class _EpochPermutation:
     def set_epoch(self, epoch: int) -> None:  # called by Accelerate's prepared loader
         self.epoch = epoch
 
+    def _generator(self):
+        import torch
+
+        return torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+
     def __iter__(self):
         import torch
 
-        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        return iter(torch.randperm(self.n, generator=g).tolist())
+        return iter(torch.randperm(self.n, generator=self._generator()).tolist())
+
+
+class _EpochDraw(_EpochPermutation):
+    """A weighted sampler: an epoch is len(weights) windows drawn with replacement in
+    proportion to `weights`; like the permutation, its draws depend only on (seed, epoch)."""
+
+    def __init__(self, weights, seed: int):
+        import torch
+
+        super().__init__(len(weights), seed)
+        self.weights = torch.as_tensor(weights, dtype=torch.float64)
+
+    def __iter__(self):
+        import torch
+
+        draws = torch.multinomial(self.weights, self.n, True, generator=self._generator())
+        return iter(draws.tolist())
 
 
 class _Numbered:

@@ -132,6 +132,39 @@ def test_one_process_gets_the_plain_loaders_batches_in_the_seeded_order(store, t
     assert not (tmp_path / "run").exists()  # only train() writes the run folder
 
 
+def test_turn_balance_draws_supinating_and_pronating_windows_equally_often(tmp_path):
+    """One supinating episode (tiny episode 0: P/S at -30) against three pronating ones: drawn
+    uniformly, a quarter of the windows supinate; at turn_balance 1 half of the draws do, and an
+    epoch's draws depend only on (seed, epoch), so a resumed run draws what it would have."""
+    from hannes_imitation.data.ps_turn import turn_balance_weights
+    from hannes_imitation.data.store import DatasetStore
+    from hannes_imitation.data.windows import episode_windows
+
+    path = write_tiny_store(tmp_path / "ways.zarr", order=(0, 1, 3, 5), length=14)
+    windows = episode_windows(DatasetStore(path), range(4), 2, 8, 4)
+    supinating = windows[:, 0] == 0
+    for balance, share in ((0.0, 0.25), (0.5, 1 / (1 + 3**0.5)), (1.0, 0.5)):
+        weights = turn_balance_weights(DatasetStore(path), windows, balance)
+        assert weights[supinating].sum() / weights.sum() == pytest.approx(share)
+
+    config = replace(TINY, turn_balance=1.0, val_ratio=0.25)
+    run = _Run(path, tmp_path / "run", config, resume=False)
+    loader = run.loader("train", shuffle_seed=config.seed)
+    train_windows = run.windows["train"]
+    drawn = []
+    for epoch in range(40):
+        loader.sampler.set_epoch(epoch)
+        drawn += [i for b in loader for i in b["index"].tolist()]
+    assert len(drawn) == 40 * len(train_windows)
+    assert run.split.train == (0, 2, 3)  # one supinating episode, two pronating ones
+    assert np.mean(train_windows[drawn, 0] == 0) == pytest.approx(0.5, abs=0.05)
+    loader.sampler.set_epoch(7)
+    first = [b["index"].tolist() for b in loader]
+    assert [b["index"].tolist() for b in loader] == first
+    with pytest.raises(HannesError, match="turn_balance"):
+        replace(TINY, turn_balance=1.5)
+
+
 def test_an_accelerator_that_does_not_split_batches_is_refused_before_writing(store, tmp_path):
     from accelerate import Accelerator
 

@@ -53,3 +53,16 @@ def episode_ps_turn(store: DatasetStore, episode: int) -> np.ndarray:
     recorded = store.episode(episode, (PS_ACTION_KEY,))[PS_ACTION_KEY]
     received = received_ps_commands(recorded, store.labels[episode])
     return turn_before_each_step(received).astype(np.float32)
+
+
+def turn_balance_weights(store: DatasetStore, windows: np.ndarray, balance: float) -> np.ndarray:
+    """(N,) float64 sampling weights of (episode, start) windows: (share of the windows whose
+    episode turns the same way)^-balance, by the sign of the episode's whole dead-reckoned turn.
+    At 0 every window weighs 1; at 1 supinating and pronating episodes' windows are drawn equally
+    often, whatever their counts (the rarer way, a side grasp from a pronated start, is the one
+    a learned policy gets wrong)."""
+    episodes = windows[:, 0]
+    supinates = {int(e): bool(episode_ps_turn(store, int(e))[-1] < 0) for e in np.unique(episodes)}
+    way = np.array([supinates[int(e)] for e in episodes])
+    share = np.where(way, way.mean(), 1.0 - way.mean())
+    return share**-balance

@@ -71,6 +71,11 @@ class PolicyConfig:
     # third low-dimensional input beside the two encoders. P/S has no encoder: without it a
     # turn made while the object is out of view leaves no trace in what the policy observes.
     ps_turn_input: bool = False
+    # 0 (the paper): windows drawn uniformly. Up to 1: each window's draw weighted by its
+    # episode's P/S turn direction, (share of that direction)^-turn_balance, so that at 1 the
+    # windows of demos that supinate (a side grasp from a pronated start, a fifth of a store)
+    # are drawn as often as those that pronate (`data/ps_turn.turn_balance_weights`).
+    turn_balance: float = 0.0
     # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
     down_dims: tuple[int, ...] = (32, 64)
     kernel_size: int = 3
@@ -144,6 +149,8 @@ class PolicyConfig:
             p.append(f"crop_shape {self.crop_shape} must fit in image_shape {self.image_shape}")
         if not (0.0 <= self.colour_jitter <= 1.0 and 0.0 <= self.hue_jitter <= 0.5):
             p.append("colour_jitter must be in [0, 1] and hue_jitter in [0, 0.5] (of a turn)")
+        if not 0.0 <= self.turn_balance <= 1.0:
+            p.append("turn_balance must be in [0, 1]")
         if not self.gravity_loss_weight >= 0.0:
             p.append("gravity_loss_weight must be at least 0")
         if self.roll_estimator and self.gravity_loss_weight > 0:
