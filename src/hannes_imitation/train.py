@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .data.ps_turn import turn_balance_weights
 from .data.schema import GRAVITY_KEY
 from .data.store import DatasetStore
 from .device import DOFS
@@ -238,7 +239,6 @@ class _Run:
         import torch
         from torch.utils.data import DataLoader
 
-        from .data.ps_turn import turn_balance_weights
         from .data.windows import BatchWindows, WindowDataset
 
         c = self.config
