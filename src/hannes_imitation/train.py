@@ -233,6 +233,14 @@ class _Run:
 
         return frames_in_memory(self.store)
 
+    def _shuffler(self, part: str, seed: int):
+        """The sampler of a shuffled side: a permutation per epoch, or with `turn_balance` a
+        weighted draw."""
+        windows, balance = self.windows[part], self.config.turn_balance
+        if balance > 0:
+            return _EpochDraw(turn_balance_weights(self.store, windows, balance), seed)
+        return _EpochPermutation(len(windows), seed)
+
     def loader(self, part: str, shuffle_seed: int | None):
         """Batches of one side. Frames in RAM: gathered a batch at a time in this process (no
         workers: there is nothing left to overlap); otherwise streamed by `num_workers`."""
@@ -267,11 +275,8 @@ class _Run:
             )
             workers, collate = c.num_workers, None
         sampler = None
-        if shuffle_seed is not None and c.turn_balance > 0:
-            weights = turn_balance_weights(self.store, self.windows[part], c.turn_balance)
-            data, sampler = _Numbered(data), _EpochDraw(weights, shuffle_seed)
-        elif shuffle_seed is not None:
-            data, sampler = _Numbered(data), _EpochPermutation(len(data), shuffle_seed)
+        if shuffle_seed is not None:
+            data, sampler = _Numbered(data), self._shuffler(part, shuffle_seed)
         return DataLoader(
             data,
             batch_size=c.batch_size,

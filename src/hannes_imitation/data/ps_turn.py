@@ -61,8 +61,8 @@ def turn_balance_weights(store: DatasetStore, windows: np.ndarray, balance: floa
     At 0 every window weighs 1; at 1 supinating and pronating episodes' windows are drawn equally
     often, whatever their counts (the rarer way, a side grasp from a pronated start, is the one
     a learned policy gets wrong)."""
-    episodes = windows[:, 0]
-    supinates = {int(e): bool(episode_ps_turn(store, int(e))[-1] < 0) for e in np.unique(episodes)}
-    way = np.array([supinates[int(e)] for e in episodes])
+    episodes, episode_of_window = np.unique(windows[:, 0], return_inverse=True)
+    supinates = np.array([episode_ps_turn(store, int(e))[-1] < 0 for e in episodes])
+    way = supinates[episode_of_window]
     share = np.where(way, way.mean(), 1.0 - way.mean())
     return share**-balance

@@ -73,7 +73,7 @@ class PolicyConfig:
     ps_turn_input: bool = False
     # 0 (the paper): windows drawn uniformly. Up to 1: each window's draw weighted by its
     # episode's P/S turn direction, (share of that direction)^-turn_balance, so that at 1 the
-    # windows of demos that supinate (a side grasp from a pronated start, a fifth of a store)
+    # windows of demos that supinate (a side grasp from a pronated start, 23 % of v40's store)
     # are drawn as often as those that pronate (`data/ps_turn.turn_balance_weights`).
     turn_balance: float = 0.0
     # Denoiser: conditional 1-D U-Net (diffusion_policy's ConditionalUnet1D).
