@@ -5,7 +5,8 @@ A run is `NAME=SPEC`. SPEC is comma-separated evaluation folders (a results.json
 pooled; `sim_invalid` trials count as failures), or, for a run whose folders are gone, the
 counts its finding recorded as `K/N` (all scenarios) and `K/N:K/N` (then the handover's).
 The panels: every trial, and the handover's alone; with several runs a last row pools them (the
-recipe's rate over its training seeds; `--pool` names the runs to pool).
+recipe's rate over its training seeds; `--pool` names the runs to pool, and is given once per
+recipe to compare recipes).
 
     .venv/bin/python benchmarks/training_seeds.py --out docs/images/training_seeds.png \\
         --table benchmarks/results/training_seeds.md --target 0.8 --servo 244/300:80/100 \\
@@ -101,12 +102,16 @@ def main() -> None:
         "unseen objects: one recipe, several training seeds",
     )
     parser.add_argument("--target", type=float, help="the target rate over every trial (0-1)")
-    parser.add_argument("--pool", help="comma-separated NAMEs to pool (default: every run)")
+    parser.add_argument(
+        "--pool",
+        action="append",
+        help="comma-separated NAMEs to pool into one row, once per recipe (default: every run)",
+    )
     parser.add_argument("--servo", help="the visual servo on the same scenes: FOLDERS or K/N:K/N")
     args = parser.parse_args()
     runs = {name: counts(spec) for name, spec in named(args.runs).items()}
-    pooled = args.pool.split(",") if args.pool else list(runs)
-    if len(pooled) > 1:  # the recipe's rate: the runs' trials together
+    recipes = [names.split(",") for names in args.pool] if args.pool else [list(runs)]
+    for pooled in [names for names in recipes if len(names) > 1]:  # a recipe: its runs' trials
         label = "pooled" if len(pooled) == len(runs) else f"pooled ({', '.join(pooled)})"
         runs[label] = tuple(pool([runs[name][panel] for name in pooled]) for panel in (0, 1))
     servo = counts(args.servo) if args.servo else None
