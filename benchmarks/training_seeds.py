@@ -110,9 +110,10 @@ def main() -> None:
     parser.add_argument("--servo", help="the visual servo on the same scenes: FOLDERS or K/N:K/N")
     args = parser.parse_args()
     runs = {name: counts(spec) for name, spec in named(args.runs).items()}
-    recipes = [names.split(",") for names in args.pool] if args.pool else [list(runs)]
+    named_runs = list(runs)  # before the pooled rows join `runs`
+    recipes = [names.split(",") for names in args.pool] if args.pool else [named_runs]
     for pooled in [names for names in recipes if len(names) > 1]:  # a recipe: its runs' trials
-        label = "pooled" if len(pooled) == len(runs) else f"pooled ({', '.join(pooled)})"
+        label = "pooled" if pooled == named_runs else f"pooled ({', '.join(pooled)})"
         runs[label] = tuple(pool([runs[name][panel] for name in pooled]) for panel in (0, 1))
     servo = counts(args.servo) if args.servo else None
     figure(runs, servo, args.target, args.out, args.title)
