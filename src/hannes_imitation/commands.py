@@ -174,6 +174,7 @@ def _cmd_reproduce(args) -> int:
         perturb_hand=args.perturb_hand,
         object_hue_jitter=args.object_hue_jitter,
         height_swap=args.height_swap,
+        turn_lead_s=args.turn_lead,
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,

@@ -47,6 +47,8 @@ class Plan:
     object_hue_jitter: float = 0.0
     # share of the flat-bottomed objects' demos given the other grasp's height (`height_swap.py`)
     height_swap: float = 0.0
+    # the expert turns P/S only about this long before the user's arrival (0: at its reaction)
+    turn_lead_s: float = 0.0
     # random primitives (`sim/random_objects.py`) whose expert demos join the training store,
     # `shape_demos` per shape and scenario: more shapes than the paper's 15 to learn closing from
     random_shapes: int = 0
@@ -240,6 +242,7 @@ def _collection_options(plan: Plan) -> dict:
         "perturb_hand": plan.perturb_hand,
         "object_hue_jitter": plan.object_hue_jitter,
         "height_swap": plan.height_swap,
+        "turn_lead_s": plan.turn_lead_s,
     }
 
 

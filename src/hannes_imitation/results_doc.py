@@ -430,6 +430,11 @@ def _design(plan: dict) -> str:
             f"; {round(100 * plan['height_swap'])} % of the flat-bottomed objects' demonstrations "
             "with the object stretched or squashed across the side-grasp height (training only)"
         )
+    if plan.get("turn_lead_s"):
+        recovery += (
+            f"; the expert turned P/S only about {plan['turn_lead_s']:g} s before the user's "
+            "arrival (training only)"
+        )
     joined = []
     drawn = []
     if plan.get("random_shapes"):

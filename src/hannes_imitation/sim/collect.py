@@ -13,7 +13,8 @@ every demo's object wears its colours turned by a random share of the hue circle
 demo, up to that many turns either way), so that its colour no longer tells the grasp. With
 `height_swap` > 0 that share of the demos of flat-bottomed objects gets the object stretched or
 squashed across the side-grasp height (`height_swap.py`), so that its height, not what it is,
-tells the grasp.
+tells the grasp. With `turn_lead_s` > 0 the expert turns P/S only about that long before the
+user's arrival, where the palm camera shows which way (`expert.py`).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ from .objects import ObjectSpec, get_object, load_objects_file
 from .perturbation import HandDelay, WristPerturbation, executed
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
+MAX_TURN_LEAD_S = 5.0  # a longer lead is the turn at the reaction time for every approach
 
 
 def episode_seed(base_seed: int, scenario: str, object_name: str, index: int) -> int:
@@ -108,6 +110,7 @@ def run_demo(
     perturb_hand: float = 0.0,
     object_hue_jitter: float = 0.0,
     height_swap: float = 0.0,
+    turn_lead_s: float = 0.0,
 ) -> Demo:
     """One expert demonstration, recorded at the control rate. With probability `perturb_wrist`
     the wrist is disturbed once, with probability `perturb_hand` the hand is kept open for a
@@ -131,7 +134,7 @@ def run_demo(
         objects=objects,
         object_hue=hue,
     )
-    expert = ScriptedExpert.for_trial(sim, seed)
+    expert = ScriptedExpert.for_trial(sim, seed, turn_lead_s=turn_lead_s)
     perturbations = []
     rng = np.random.default_rng(seed + 3)
     arrival_s = sim.user.arrival_time
@@ -226,6 +229,7 @@ def collect(
     perturb_hand: float = 0.0,
     object_hue_jitter: float = 0.0,
     height_swap: float = 0.0,
+    turn_lead_s: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
@@ -242,6 +246,11 @@ def collect(
         raise HannesError(
             f"--object-hue-jitter is turns of the hue circle, 0..0.5, got {object_hue_jitter}"
         )
+    if not 0.0 <= turn_lead_s <= MAX_TURN_LEAD_S:
+        raise HannesError(
+            f"--turn-lead is seconds before the user's arrival, 0..{MAX_TURN_LEAD_S:g}, "
+            f"got {turn_lead_s}"
+        )
     out = Path(out)
     raw_dir = Path(raw_dir) if raw_dir else None
     objects_file = str(objects_file) if objects_file else None
@@ -257,6 +266,7 @@ def collect(
             perturb_hand,
             object_hue_jitter,
             height_swap,
+            turn_lead_s,
         )
         for s in scenarios
         for o in objects

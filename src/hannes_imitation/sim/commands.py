@@ -29,6 +29,7 @@ def _cmd_collect(args) -> int:
         perturb_hand=args.perturb_hand,
         object_hue_jitter=args.object_hue_jitter,
         height_swap=args.height_swap,
+        turn_lead_s=args.turn_lead,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -152,6 +153,15 @@ def add_perturb_args(parser: argparse.ArgumentParser) -> None:
         help="share of the demos (0..1) of flat-bottomed objects whose object is stretched or "
         "squashed across the side-grasp height, so that height, not the object, tells the grasp "
         "(default 0)",
+    )
+    parser.add_argument(
+        "--turn-lead",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="the expert looks before turning: P/S waits until about SECONDS (0..5, +-15 %% per "
+        "demo) before the user's arrival, where the palm camera shows which way (default 0: "
+        "it turns after its reaction time)",
     )
 
 
