@@ -27,6 +27,10 @@ def test_a_looking_expert_turns_late_and_still_grasps():
     earliest = arrival_s - LEAD_S * (1 + TURN_LEAD_JITTER) - CONTROL_PERIOD_S
     latest = arrival_s - LEAD_S * (1 - TURN_LEAD_JITTER) + 0.3  # + a few missed key repeats
     assert earliest <= first_turn_s(looking.actions) <= latest
+    # the store records when the expert let itself turn: a turn delayed in the data is traceable
+    assert "ps_turn_from_s" not in eager.label()
+    turn_from_s = looking.label()["ps_turn_from_s"]
+    assert earliest <= turn_from_s <= first_turn_s(looking.actions)
     # the same scene and person: the first frames are those of the eager expert's demo
     np.testing.assert_array_equal(looking.images[0], eager.images[0])
     assert looking.success and looking.sim_invalid is None

@@ -66,6 +66,7 @@ class Demo:
     perturbations: tuple[WristPerturbation | HandDelay, ...] = ()
     object_hue: float = 0.0  # turns of the hue circle the object's colours were given
     object_height_m: float | None = None  # the height a height swap gave the object
+    ps_turn_from_s: float | None = None  # when a looking expert let itself turn P/S
 
     def label(self) -> dict:
         label = {
@@ -82,6 +83,8 @@ class Demo:
             label["object_hue"] = round(self.object_hue, 6)
         if self.object_height_m is not None:
             label["object_height_m"] = round(self.object_height_m, 4)
+        if self.ps_turn_from_s is not None:
+            label["ps_turn_from_s"] = round(self.ps_turn_from_s, 3)
         return label
 
     def episode(self) -> dict[str, np.ndarray]:
@@ -177,6 +180,7 @@ def run_demo(
         tuple(perturbations),
         hue,
         height,
+        expert.turn_from_s if turn_lead_s > 0 else None,
     )
 
 
