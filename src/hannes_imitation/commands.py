@@ -175,6 +175,7 @@ def _cmd_reproduce(args) -> int:
         object_hue_jitter=args.object_hue_jitter,
         height_swap=args.height_swap,
         turn_lead_s=args.turn_lead,
+        late_turn=args.late_turn,
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,

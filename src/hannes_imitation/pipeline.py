@@ -49,6 +49,9 @@ class Plan:
     height_swap: float = 0.0
     # the expert turns P/S only about this long before the user's arrival (0: at its reaction)
     turn_lead_s: float = 0.0
+    # share of the demos whose P/S is disturbed just before the arrival, the expert closing only
+    # once it is back on plan (`sim/perturbation.LateWristTurn`)
+    late_turn: float = 0.0
     # random primitives (`sim/random_objects.py`) whose expert demos join the training store,
     # `shape_demos` per shape and scenario: more shapes than the paper's 15 to learn closing from
     random_shapes: int = 0
@@ -243,6 +246,7 @@ def _collection_options(plan: Plan) -> dict:
         "object_hue_jitter": plan.object_hue_jitter,
         "height_swap": plan.height_swap,
         "turn_lead_s": plan.turn_lead_s,
+        "late_turn": plan.late_turn,
     }
 
 

@@ -415,6 +415,7 @@ def _design(plan: dict) -> str:
         for key, what in (
             ("perturb_wrist", "with the wrist disturbed once"),
             ("perturb_hand", "with the hand kept open after the expert closed it"),
+            ("late_turn", "with P/S driven off its plan just before the arrival"),
         )
         if plan.get(key)
     ]

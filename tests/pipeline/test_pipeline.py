@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import pytest
 
+from hannes_imitation import results_doc
 from hannes_imitation.data.schema import GRAVITY_KEY
 from hannes_imitation.data.store import DatasetStore
 from hannes_imitation.errors import HannesError
@@ -160,3 +161,11 @@ def test_training_objects_that_an_evaluation_scores_are_refused_before_any_work(
             check_objects_files(replace(plan, objects_file=str(user)))
     extra.write_text(json.dumps([{**SOAP, "name": "new_soap"}]))
     check_objects_files(replace(TINY, training_objects_file=str(extra), objects_file=str(user)))
+
+
+def test_the_results_page_names_the_late_turns_among_the_recovery_demonstrations():
+    plan = asdict(replace(Plan(), perturb_wrist=1.0, late_turn=0.5))
+    assert (
+        "recovery demonstrations: 100 % with the wrist disturbed once, 50 % with P/S driven off "
+        "its plan just before the arrival" in results_doc._design(plan)
+    )

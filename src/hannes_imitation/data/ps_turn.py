@@ -19,6 +19,8 @@ from .store import DatasetStore
 
 #: the label key of a recorded wrist disturbance (`sim/perturbation.WristPerturbation` writes it)
 DISTURBANCE_LABEL = "wrist_perturbation"
+#: the label key of a late one, near the object (`sim/perturbation.LateWristTurn` writes it)
+LATE_DISTURBANCE_LABEL = "late_wrist_perturbation"
 PS_ACTION_KEY = ACTION_KEYS[DOFS.index(WRIST_PS)]
 
 
@@ -31,13 +33,13 @@ def in_disturbance(times_s, start_s: float, duration_s: float):
 
 def received_ps_commands(recorded: np.ndarray, label: dict) -> np.ndarray:
     """(T,) P/S velocity the hand received at each step: the recorded command, or inside the
-    label's disturbance window (step t at t control periods) the disturbance's velocity."""
+    label's disturbance windows (step t at t control periods) the disturbance's velocity."""
     received = np.asarray(recorded, dtype=np.float64).reshape(-1).copy()
-    disturbance = label.get(DISTURBANCE_LABEL)
-    if disturbance:
-        times = np.arange(len(received)) * CONTROL_PERIOD_S
-        window = in_disturbance(times, disturbance["start_s"], disturbance["duration_s"])
-        received[window] = disturbance["ps"]
+    times = np.arange(len(received)) * CONTROL_PERIOD_S
+    for key in (DISTURBANCE_LABEL, LATE_DISTURBANCE_LABEL):
+        if disturbance := label.get(key):
+            window = in_disturbance(times, disturbance["start_s"], disturbance["duration_s"])
+            received[window] = disturbance["ps"]
     return received
 
 

@@ -14,7 +14,9 @@ demo, up to that many turns either way), so that its colour no longer tells the 
 `height_swap` > 0 that share of the demos of flat-bottomed objects gets the object stretched or
 squashed across the side-grasp height (`height_swap.py`), so that its height, not what it is,
 tells the grasp. With `turn_lead_s` > 0 the expert turns P/S only about that long before the
-user's arrival, where the palm camera shows which way (`expert.py`).
+user's arrival, where the palm camera shows which way (`expert.py`). With `late_turn` > 0 that
+share of the demos has P/S driven off its plan just before the arrival, and the expert closes
+only once the wrist is back on plan, so the store shows a late turn finished before closing.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
 from .height_swap import draw_swap_height, stretched
 from .objects import ObjectSpec, get_object, load_objects_file
-from .perturbation import HandDelay, WristPerturbation, executed
+from .perturbation import HandDelay, LateWristTurn, WristPerturbation, executed
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
 MAX_TURN_LEAD_S = 5.0  # a longer lead is the turn at the reaction time for every approach
@@ -63,7 +65,7 @@ class Demo:
     raw_frames: list[np.ndarray] | None = None
     distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
     camera_gravity: np.ndarray | None = None  # (T, 3) privileged, an auxiliary training target
-    perturbations: tuple[WristPerturbation | HandDelay, ...] = ()
+    perturbations: tuple[WristPerturbation | LateWristTurn | HandDelay, ...] = ()
     object_hue: float = 0.0  # turns of the hue circle the object's colours were given
     object_height_m: float | None = None  # the height a height swap gave the object
     ps_turn_from_s: float | None = None  # when a looking expert let itself turn P/S
@@ -114,6 +116,7 @@ def run_demo(
     object_hue_jitter: float = 0.0,
     height_swap: float = 0.0,
     turn_lead_s: float = 0.0,
+    late_turn: float = 0.0,
 ) -> Demo:
     """One expert demonstration, recorded at the control rate. With probability `perturb_wrist`
     the wrist is disturbed once, with probability `perturb_hand` the hand is kept open for a
@@ -121,7 +124,9 @@ def run_demo(
     from seed + 3, the wrist's first, so demos drawn unperturbed stay those of no perturbation
     and a wrist-only collection stays the same when the hand's share is added. The object's hue
     turn comes from seed + 5 and the height swap from seed + 6, so the scene, the expert and the
-    perturbations are those of the demo with its own object (the plan follows its height)."""
+    perturbations are those of the demo with its own object (the plan follows its height).
+    With probability `late_turn` P/S is also disturbed just before the arrival (from seed + 7),
+    and with `late_turn` > 0 the expert closes only once its wrist is back on plan."""
     seed = episode_seed(base_seed, scenario, object_name, index)
     hue = np.random.default_rng(seed + 5).uniform(-1, 1) * object_hue_jitter
     objects = file_objects(objects_file)
@@ -137,7 +142,9 @@ def run_demo(
         objects=objects,
         object_hue=hue,
     )
-    expert = ScriptedExpert.for_trial(sim, seed, turn_lead_s=turn_lead_s)
+    expert = ScriptedExpert.for_trial(
+        sim, seed, turn_lead_s=turn_lead_s, waits_for_wrist=late_turn > 0
+    )
     perturbations = []
     rng = np.random.default_rng(seed + 3)
     arrival_s = sim.user.arrival_time
@@ -146,6 +153,10 @@ def run_demo(
         perturbations.append(WristPerturbation.draw(rng, expert.reaction_s, arrival_s, ps_plan_deg))
     if perturb_hand > 0 and rng.random() < perturb_hand:
         perturbations.append(HandDelay.draw(rng, arrival_s))
+    late_rng = np.random.default_rng(seed + 7)
+    if late_turn > 0 and late_rng.random() < late_turn:
+        ps_plan_deg = np.degrees(expert.plan.ps_rad)
+        perturbations.append(LateWristTurn.draw_late(late_rng, arrival_s, ps_plan_deg))
     images, encoders, actions, raw_frames, distances, gravity = [], [], [], [], [], []
     observation = sim.observe()
     tail = SuccessTail()
@@ -234,6 +245,7 @@ def collect(
     object_hue_jitter: float = 0.0,
     height_swap: float = 0.0,
     turn_lead_s: float = 0.0,
+    late_turn: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
@@ -243,6 +255,7 @@ def collect(
         ("--perturb-wrist", perturb_wrist),
         ("--perturb-hand", perturb_hand),
         ("--height-swap", height_swap),
+        ("--late-turn", late_turn),
     ):
         if not 0.0 <= share <= 1.0:
             raise HannesError(f"{option} is a share of the demos, 0..1, got {share}")
@@ -271,6 +284,7 @@ def collect(
             object_hue_jitter,
             height_swap,
             turn_lead_s,
+            late_turn,
         )
         for s in scenarios
         for o in objects

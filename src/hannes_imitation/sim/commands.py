@@ -30,6 +30,7 @@ def _cmd_collect(args) -> int:
         object_hue_jitter=args.object_hue_jitter,
         height_swap=args.height_swap,
         turn_lead_s=args.turn_lead,
+        late_turn=args.late_turn,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -162,6 +163,14 @@ def add_perturb_args(parser: argparse.ArgumentParser) -> None:
         help="the expert looks before turning: P/S waits until about SECONDS (0..5, +-15 %% per "
         "demo) before the user's arrival, where the palm camera shows which way (default 0: "
         "it turns after its reaction time)",
+    )
+    parser.add_argument(
+        "--late-turn",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of the demos (0..1) with P/S driven off its plan just before the user's "
+        "arrival; the expert then closes only once the wrist is back on plan (default 0)",
     )
 
 

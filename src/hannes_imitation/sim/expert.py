@@ -31,6 +31,7 @@ PS_SPEED = TELEOP_KEYS["z"].value  # 30
 CLOSE_DISTANCE_M = 0.006  # the palm is "in place" this close to its planned position
 CLOSES_BEFORE_ARRIVAL_S = 0.1  # at the latest, closing starts this long before the arrival
 TURN_LEAD_JITTER = 0.15  # a looking expert's lead varies by this share either way, per trial
+WRIST_WAIT_S = 1.5  # an expert who waits for the wrist closes at the latest this long after arrival
 
 
 class ScriptedExpert:
@@ -42,11 +43,13 @@ class ScriptedExpert:
         rng: np.random.Generator,
         plan: GraspPlan | None = None,
         turn_lead_s: float = 0.0,
+        waits_for_wrist: bool = False,
     ):
         """`plan` replaces the trial's own grasp plan (the wrong-wrist baseline turns the wrist
         to the opposite preset, and closes where the expert closes: the palm target is the
         same). `turn_lead_s` > 0: P/S starts turning only about that long before the user's
-        arrival (0: after the reaction time)."""
+        arrival (0: after the reaction time). `waits_for_wrist`: the hand starts closing only
+        once P/S is on its plan (or `WRIST_WAIT_S` after the arrival, while the user waits)."""
         self.plan = plan or sim.plan
         self.reaction_s = rng.uniform(0.15, 0.5)
         self.miss_rate = rng.uniform(0.0, 0.15)  # key repeats that do not register
@@ -62,15 +65,21 @@ class ScriptedExpert:
         self.fe_ref = sim.fe_setpoint
         self.hand_ref = 0.0
         self.closing = False
+        self.waits_for_wrist = waits_for_wrist
 
     @classmethod
     def for_trial(
-        cls, sim: GraspSim, seed: int, plan: GraspPlan | None = None, turn_lead_s: float = 0.0
+        cls,
+        sim: GraspSim,
+        seed: int,
+        plan: GraspPlan | None = None,
+        turn_lead_s: float = 0.0,
+        waits_for_wrist: bool = False,
     ) -> ScriptedExpert:
         """The expert of the trial whose scene was drawn from `seed`: the person (reaction,
         tolerance, missed key repeats) is drawn from seed + 1, the same in every command that
         runs that trial (demos, `hannes eval`, the keyboard of a simulated session)."""
-        return cls(sim, np.random.default_rng(seed + 1), plan, turn_lead_s)
+        return cls(sim, np.random.default_rng(seed + 1), plan, turn_lead_s, waits_for_wrist)
 
     def _key(self) -> bool:
         return self.rng.random() >= self.miss_rate
@@ -88,7 +97,12 @@ class ScriptedExpert:
             self.fe_ref += float(np.sign(fe_error) * min(STEP_UNITS, abs(fe_error)))
         arrived = sim.time >= sim.user.arrival_time - CLOSES_BEFORE_ARRIVAL_S
         near = np.linalg.norm(sim.palm_centre - self.plan.palm_target) < CLOSE_DISTANCE_M
-        if not self.closing and (arrived or near):
+        wrist_ready = (
+            not self.waits_for_wrist
+            or abs(ps_error) <= self.ps_tolerance
+            or sim.time >= sim.user.arrival_time + WRIST_WAIT_S
+        )
+        if not self.closing and (arrived or near) and wrist_ready:
             self.closing = True
         if self.closing and self._key():
             self.hand_ref = min(self.hand_ref + STEP_UNITS, HAND.high)

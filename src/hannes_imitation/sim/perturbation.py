@@ -11,6 +11,9 @@ command that brings the hand back on course.
 
 - `WristPerturbation`: P/S driven at full speed one way and F/E pushed off its set-point for a
   short window during the approach.
+- `LateWristTurn`: P/S alone driven off its plan just before the user's arrival, so the store
+  shows a wrist still off its plan at the object and an expert that finishes the turn before
+  it closes (the state a policy whose turn is slow reaches).
 - `HandDelay`: the hand kept open for a while after the expert starts closing, so the store
   shows a closing command where the hand's encoder still reads open (the expert's command does
   not follow the encoder, and the policy should not either).
@@ -24,7 +27,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..data.ps_turn import DISTURBANCE_LABEL, in_disturbance
+from ..data.ps_turn import DISTURBANCE_LABEL, LATE_DISTURBANCE_LABEL, in_disturbance
 from ..device import WRIST_FE, WRIST_PS, WRIST_PS_DEG_PER_S_PER_UNIT, WRIST_PS_RANGE_DEG
 from .expert import CLOSES_BEFORE_ARRIVAL_S
 
@@ -32,6 +35,21 @@ WINDOW_S = (0.15, 0.5)  # how long the disturbance lasts: a 13-45° wrong turn o
 FE_OFFSET_UNITS = 15.0  # F/E is pushed up to this far off the expert's set-point
 LATEST_END_BEFORE_ARRIVAL_S = 1.0  # the expert has a second left to correct before contact
 HAND_DELAY_S = (0.2, 1.0)  # how long the hand stays open once the expert closes
+LATE_DURATION_S = (0.3, 0.6)  # a late disturbance turns P/S 27-54° off at full speed ...
+LATE_END_BEFORE_ARRIVAL_S = (0.1, 0.5)  # ... and ends this long before the user's arrival
+
+
+def _ways_with_room(ps_plan_deg: float, turn_deg: float) -> list[float]:
+    """The P/S velocities that can turn `turn_deg` from the planned angle without meeting an
+    end stop (a turn into the end stop would disturb nothing); towards the farther end if
+    neither can."""
+    low, high = WRIST_PS_RANGE_DEG
+    room = {
+        WRIST_PS.low: ps_plan_deg - turn_deg >= low,
+        WRIST_PS.high: ps_plan_deg + turn_deg <= high,
+    }
+    ways = [velocity for velocity, fits in room.items() if fits]
+    return ways or [WRIST_PS.low if ps_plan_deg - low > high - ps_plan_deg else WRIST_PS.high]
 
 
 @dataclass(frozen=True)
@@ -57,18 +75,10 @@ class WristPerturbation:
         latest = max(earliest_s, arrival_s - LATEST_END_BEFORE_ARRIVAL_S - WINDOW_S[1])
         duration = float(rng.uniform(*WINDOW_S))
         turn_deg = WRIST_PS.high * WRIST_PS_DEG_PER_S_PER_UNIT * duration
-        low, high = WRIST_PS_RANGE_DEG
-        room = {
-            WRIST_PS.low: ps_plan_deg - turn_deg >= low,
-            WRIST_PS.high: ps_plan_deg + turn_deg <= high,
-        }
-        ways = [velocity for velocity, fits in room.items() if fits]
-        if not ways:  # both ends are nearer than the turn: towards the farther one
-            ways = [WRIST_PS.low if ps_plan_deg - low > high - ps_plan_deg else WRIST_PS.high]
         return cls(
             start_s=float(rng.uniform(earliest_s, latest)),
             duration_s=duration,
-            ps=float(rng.choice(ways)),
+            ps=float(rng.choice(_ways_with_room(ps_plan_deg, turn_deg))),
             fe_offset=float(rng.uniform(-FE_OFFSET_UNITS, FE_OFFSET_UNITS)),
         )
 
@@ -87,6 +97,27 @@ class WristPerturbation:
     def label(self) -> dict:
         """What the demonstration's label records of the disturbance."""
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class LateWristTurn(WristPerturbation):
+    """A wrist disturbance of P/S alone that ends just before the user's arrival."""
+
+    LABEL: ClassVar[str] = LATE_DISTURBANCE_LABEL
+
+    @classmethod
+    def draw_late(
+        cls, rng: np.random.Generator, arrival_s: float, ps_plan_deg: float
+    ) -> LateWristTurn:
+        duration = float(rng.uniform(*LATE_DURATION_S))
+        end_s = arrival_s - float(rng.uniform(*LATE_END_BEFORE_ARRIVAL_S))
+        turn_deg = WRIST_PS.high * WRIST_PS_DEG_PER_S_PER_UNIT * duration
+        return cls(
+            start_s=max(0.0, float(end_s - duration)),
+            duration_s=duration,
+            ps=float(rng.choice(_ways_with_room(ps_plan_deg, turn_deg))),
+            fe_offset=0.0,
+        )
 
 
 @dataclass(frozen=True)
