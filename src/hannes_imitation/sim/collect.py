@@ -148,14 +148,13 @@ def run_demo(
     perturbations = []
     rng = np.random.default_rng(seed + 3)
     arrival_s = sim.user.arrival_time
+    ps_plan_deg = np.degrees(expert.plan.ps_rad)
     if perturb_wrist > 0 and rng.random() < perturb_wrist:
-        ps_plan_deg = np.degrees(expert.plan.ps_rad)
         perturbations.append(WristPerturbation.draw(rng, expert.reaction_s, arrival_s, ps_plan_deg))
     if perturb_hand > 0 and rng.random() < perturb_hand:
         perturbations.append(HandDelay.draw(rng, arrival_s))
     late_rng = np.random.default_rng(seed + 7)
     if late_turn > 0 and late_rng.random() < late_turn:
-        ps_plan_deg = np.degrees(expert.plan.ps_rad)
         perturbations.append(LateWristTurn.draw_late(late_rng, arrival_s, ps_plan_deg))
     images, encoders, actions, raw_frames, distances, gravity = [], [], [], [], [], []
     observation = sim.observe()

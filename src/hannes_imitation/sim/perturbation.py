@@ -39,10 +39,11 @@ LATE_DURATION_S = (0.3, 0.6)  # a late disturbance turns P/S 27-54° off at full
 LATE_END_BEFORE_ARRIVAL_S = (0.1, 0.5)  # ... and ends this long before the user's arrival
 
 
-def _ways_with_room(ps_plan_deg: float, turn_deg: float) -> list[float]:
-    """The P/S velocities that can turn `turn_deg` from the planned angle without meeting an
-    end stop (a turn into the end stop would disturb nothing); towards the farther end if
-    neither can."""
+def _ways_with_room(ps_plan_deg: float, duration_s: float) -> list[float]:
+    """The P/S velocities that can turn at full speed for `duration_s` from the planned angle
+    without meeting an end stop (a turn into the end stop would disturb nothing); towards the
+    farther end if neither can."""
+    turn_deg = WRIST_PS.high * WRIST_PS_DEG_PER_S_PER_UNIT * duration_s
     low, high = WRIST_PS_RANGE_DEG
     room = {
         WRIST_PS.low: ps_plan_deg - turn_deg >= low,
@@ -74,11 +75,10 @@ class WristPerturbation:
         stop would disturb nothing)."""
         latest = max(earliest_s, arrival_s - LATEST_END_BEFORE_ARRIVAL_S - WINDOW_S[1])
         duration = float(rng.uniform(*WINDOW_S))
-        turn_deg = WRIST_PS.high * WRIST_PS_DEG_PER_S_PER_UNIT * duration
         return cls(
             start_s=float(rng.uniform(earliest_s, latest)),
             duration_s=duration,
-            ps=float(rng.choice(_ways_with_room(ps_plan_deg, turn_deg))),
+            ps=float(rng.choice(_ways_with_room(ps_plan_deg, duration))),
             fe_offset=float(rng.uniform(-FE_OFFSET_UNITS, FE_OFFSET_UNITS)),
         )
 
@@ -111,11 +111,10 @@ class LateWristTurn(WristPerturbation):
     ) -> LateWristTurn:
         duration = float(rng.uniform(*LATE_DURATION_S))
         end_s = arrival_s - float(rng.uniform(*LATE_END_BEFORE_ARRIVAL_S))
-        turn_deg = WRIST_PS.high * WRIST_PS_DEG_PER_S_PER_UNIT * duration
         return cls(
             start_s=max(0.0, float(end_s - duration)),
             duration_s=duration,
-            ps=float(rng.choice(_ways_with_room(ps_plan_deg, turn_deg))),
+            ps=float(rng.choice(_ways_with_room(ps_plan_deg, duration))),
             fe_offset=0.0,
         )
 
