@@ -24,7 +24,7 @@ def first_closing_s(actions: np.ndarray) -> float:
 def test_a_late_turn_ends_just_before_the_arrival_and_turns_p_s_alone():
     rng = np.random.default_rng(0)
     for _ in range(200):
-        turn = LateWristTurn.draw_late(rng, arrival_s=3.0, ps_plan_deg=0.0)
+        turn = LateWristTurn.draw(rng, arrival_s=3.0, ps_plan_deg=0.0)
         end_s = turn.start_s + turn.duration_s
         assert LATE_DURATION_S[0] <= turn.duration_s <= LATE_DURATION_S[1]
         assert 3.0 - LATE_END_BEFORE_ARRIVAL_S[1] <= end_s <= 3.0 - LATE_END_BEFORE_ARRIVAL_S[0]

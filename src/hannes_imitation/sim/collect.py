@@ -41,7 +41,7 @@ from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
 from .height_swap import draw_swap_height, stretched
 from .objects import ObjectSpec, get_object, load_objects_file
-from .perturbation import HandDelay, LateWristTurn, WristPerturbation, executed
+from .perturbation import HandDelay, LateWristTurn, WristPerturbation, WristWindow, executed
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
 MAX_TURN_LEAD_S = 5.0  # a longer lead is the turn at the reaction time for every approach
@@ -65,7 +65,7 @@ class Demo:
     raw_frames: list[np.ndarray] | None = None
     distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
     camera_gravity: np.ndarray | None = None  # (T, 3) privileged, an auxiliary training target
-    perturbations: tuple[WristPerturbation | LateWristTurn | HandDelay, ...] = ()
+    perturbations: tuple[WristWindow | HandDelay, ...] = ()
     object_hue: float = 0.0  # turns of the hue circle the object's colours were given
     object_height_m: float | None = None  # the height a height swap gave the object
     ps_turn_from_s: float | None = None  # when a looking expert let itself turn P/S
@@ -155,7 +155,7 @@ def run_demo(
         perturbations.append(HandDelay.draw(rng, arrival_s))
     late_rng = np.random.default_rng(seed + 7)
     if late_turn > 0 and late_rng.random() < late_turn:
-        perturbations.append(LateWristTurn.draw_late(late_rng, arrival_s, ps_plan_deg))
+        perturbations.append(LateWristTurn.draw(late_rng, arrival_s, ps_plan_deg))
     images, encoders, actions, raw_frames, distances, gravity = [], [], [], [], [], []
     observation = sim.observe()
     tail = SuccessTail()

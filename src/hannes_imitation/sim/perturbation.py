@@ -14,6 +14,8 @@ command that brings the hand back on course.
 - `LateWristTurn`: P/S alone driven off its plan just before the user's arrival, so the store
   shows a wrist still off its plan at the object and an expert that finishes the turn before
   it closes (the state a policy whose turn is slow reaches).
+
+  Both are a `WristWindow`, each with its own `draw` of when the window comes.
 - `HandDelay`: the hand kept open for a while after the expert starts closing, so the store
   shows a closing command where the hand's encoder still reads open (the expert's command does
   not follow the encoder, and the policy should not either).
@@ -54,33 +56,16 @@ def _ways_with_room(ps_plan_deg: float, duration_s: float) -> list[float]:
 
 
 @dataclass(frozen=True)
-class WristPerturbation:
+class WristWindow:
     """One window of disturbed wrist commands: P/S driven at `ps` (units) and F/E offset by
-    `fe_offset` units from `start_s` for `duration_s`."""
+    `fe_offset` units from `start_s` for `duration_s`. The subclasses say when it comes."""
 
-    LABEL: ClassVar[str] = DISTURBANCE_LABEL  # its key in the demonstration's label
+    LABEL: ClassVar[str]  # its key in the demonstration's label
 
     start_s: float
     duration_s: float
     ps: float
     fe_offset: float
-
-    @classmethod
-    def draw(
-        cls, rng: np.random.Generator, earliest_s: float, arrival_s: float, ps_plan_deg: float
-    ) -> WristPerturbation:
-        """A window that starts between `earliest_s` (the expert's reaction) and a second
-        before the user's arrival, with a random F/E offset and P/S at full speed either way,
-        as long as the joint has room that way from the planned angle (a turn into the end
-        stop would disturb nothing)."""
-        latest = max(earliest_s, arrival_s - LATEST_END_BEFORE_ARRIVAL_S - WINDOW_S[1])
-        duration = float(rng.uniform(*WINDOW_S))
-        return cls(
-            start_s=float(rng.uniform(earliest_s, latest)),
-            duration_s=duration,
-            ps=float(rng.choice(_ways_with_room(ps_plan_deg, duration))),
-            fe_offset=float(rng.uniform(-FE_OFFSET_UNITS, FE_OFFSET_UNITS)),
-        )
 
     def active(self, time_s: float) -> bool:
         return bool(in_disturbance(time_s, self.start_s, self.duration_s))
@@ -100,15 +85,39 @@ class WristPerturbation:
 
 
 @dataclass(frozen=True)
-class LateWristTurn(WristPerturbation):
+class WristPerturbation(WristWindow):
+    """A wrist disturbance of P/S and F/E during the approach, with time left to correct."""
+
+    LABEL: ClassVar[str] = DISTURBANCE_LABEL
+
+    @classmethod
+    def draw(
+        cls, rng: np.random.Generator, earliest_s: float, arrival_s: float, ps_plan_deg: float
+    ) -> WristPerturbation:
+        """A window that starts between `earliest_s` (the expert's reaction) and a second
+        before the user's arrival, with a random F/E offset and P/S at full speed either way,
+        as long as the joint has room that way from the planned angle (a turn into the end
+        stop would disturb nothing)."""
+        latest = max(earliest_s, arrival_s - LATEST_END_BEFORE_ARRIVAL_S - WINDOW_S[1])
+        duration = float(rng.uniform(*WINDOW_S))
+        return cls(
+            start_s=float(rng.uniform(earliest_s, latest)),
+            duration_s=duration,
+            ps=float(rng.choice(_ways_with_room(ps_plan_deg, duration))),
+            fe_offset=float(rng.uniform(-FE_OFFSET_UNITS, FE_OFFSET_UNITS)),
+        )
+
+
+@dataclass(frozen=True)
+class LateWristTurn(WristWindow):
     """A wrist disturbance of P/S alone that ends just before the user's arrival."""
 
     LABEL: ClassVar[str] = LATE_DISTURBANCE_LABEL
 
     @classmethod
-    def draw_late(
-        cls, rng: np.random.Generator, arrival_s: float, ps_plan_deg: float
-    ) -> LateWristTurn:
+    def draw(cls, rng: np.random.Generator, arrival_s: float, ps_plan_deg: float) -> LateWristTurn:
+        """A full-speed P/S turn of 0.3-0.6 s ending 0.1-0.5 s before the user's arrival, the
+        way the joint has room for from the planned angle."""
         duration = float(rng.uniform(*LATE_DURATION_S))
         end_s = arrival_s - float(rng.uniform(*LATE_END_BEFORE_ARRIVAL_S))
         return cls(
@@ -144,7 +153,7 @@ class HandDelay:
 
 
 def executed(
-    perturbations: Sequence[WristPerturbation | HandDelay], time_s: float, command: np.ndarray
+    perturbations: Sequence[WristWindow | HandDelay], time_s: float, command: np.ndarray
 ) -> np.ndarray:
     """The command the hand receives at `time_s` under all of a demonstration's disturbances."""
     for perturbation in perturbations:
