@@ -190,6 +190,22 @@ class ClosingOnsets:
                 self.first_s = time
 
 
+class FirstGrip:
+    """When the hand first gripped the object (`GraspSim.grips_object`), and the palm's
+    approach error then: the wrist the fingers closed on the object with. A hand pre-shaped a
+    few units early passes the closing threshold while the wrist is still turning, so this is
+    read beside the closure onset's judgement, not instead of it."""
+
+    def __init__(self):
+        self.time_s: float | None = None
+        self.wrist_error_deg: float | None = None
+
+    def update(self, time: float, grips, approach_error) -> None:
+        """One tick; `grips()` and `approach_error()` are called until the first grip."""
+        if self.time_s is None and grips():
+            self.time_s, self.wrist_error_deg = time, approach_error()
+
+
 #: How far P/S turned from its start, against the turn the plan needed (`ps_turn`).
 PS_TURNS = ("on plan", "not turned", "wrong way", "short", "past")
 
@@ -254,6 +270,7 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         writer = TrialStore(job.trial_store).begin(label, name=name)
     panels: list[np.ndarray] = []
     closing = ClosingOnsets(CLOSING_UNITS)
+    grip = FirstGrip()
     ps_start_deg = float(np.degrees(sim.ps_angle))
 
     def wrist_state() -> tuple[float, float]:
@@ -261,6 +278,7 @@ def run_trial(job: TrialJob) -> TrialOutcome:
 
     def on_tick(tick) -> None:
         closing.update(sim.time, sim.hand_setpoint, wrist_state)
+        grip.update(sim.time, sim.grips_object, sim.approach_error_deg)
         if writer is not None:
             writer.add_tick(tick)
         if job.video:
@@ -303,6 +321,11 @@ def run_trial(job: TrialJob) -> TrialOutcome:
         final_close_s=closing.final_s,
         hand_peak_units=closing.peak,
         arrival_s=sim.user.arrival_time,
+        grip_s=grip.time_s,
+        wrist_error_at_grip_deg=grip.wrist_error_deg,
+        wrist_right_at_grip=(
+            None if grip.time_s is None else grip.wrist_error_deg <= WRIST_TOLERANCE_DEG
+        ),
     )
     if writer is not None:
         writer.close({**summary, "success": sim.status.success, **extra}, result.intervention_log)

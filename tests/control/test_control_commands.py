@@ -12,6 +12,7 @@ from hannes_imitation.control.trial_store import read_trials
 from hannes_imitation.data.raw import read_raw_demo
 from hannes_imitation.evaluate import (
     ClosingOnsets,
+    FirstGrip,
     TrialJob,
     filmed_trials,
     ps_turn,
@@ -95,6 +96,10 @@ def test_expert_through_the_controller_reproduces_the_collected_demo():
         assert -0.5 < lead < 1.5
         # the privileged distance shrinks to (nearly) 0 at the grasp pose
         assert demo.distance_to_grasp_m[0] > 0.2 and demo.distance_to_grasp_m.min() < 0.01
+        # the fingers grip the object after the closure began, with the wrist on plan
+        if outcome.success:
+            assert outcome.extra["grip_s"] > outcome.extra["final_close_s"]
+            assert outcome.extra["wrist_right_at_grip"] is True
 
 
 def test_eval_expert_writes_tables_figures_videos_and_trials(tmp_path):
@@ -248,6 +253,17 @@ def test_the_wrist_is_judged_at_the_closure_the_hand_ends_in():
     never.update(0.0, 2.0, lambda: 0.0)
     assert (never.first_s, never.final_s, never.final_wrist) == (None, None, None)
     assert never.peak == 2.0
+
+
+def test_the_first_grip_keeps_the_wrist_it_closed_with():
+    grip = FirstGrip()
+    errors = iter([12.0, 50.0])
+    for time, grips in [(0.0, False), (0.5, False), (1.0, True), (1.5, True)]:
+        grip.update(time, lambda grips=grips: grips, lambda: next(errors))
+    assert (grip.time_s, grip.wrist_error_deg) == (1.0, 12.0)
+    never = FirstGrip()
+    never.update(0.0, lambda: False, lambda: 0.0)
+    assert (never.time_s, never.wrist_error_deg) == (None, None)
 
 
 @pytest.mark.parametrize(
