@@ -43,7 +43,7 @@ def right_at_grip(chosen: list[dict]) -> str:
     return f"{sum(gripped)}/{len(gripped)}"
 
 
-def bin_names() -> list[str]:
+def _bin_names() -> list[str]:
     names = []
     for low, high in pairwise(EDGES_S):
         if np.isinf(low):
@@ -55,15 +55,21 @@ def bin_names() -> list[str]:
     return [*names, "never"]
 
 
+BIN_NAMES = _bin_names()  # one per pair of edges (low <= onset < high), then "never"
+
+
+def onset_bin(trial: dict) -> str:
+    onset = onset_s(trial)
+    if onset is None:
+        return "never"
+    return BIN_NAMES[int(np.searchsorted(EDGES_S, onset, side="right")) - 1]
+
+
 def binned(chosen: list[dict]) -> list[dict]:
     """Per onset bin: how many trials, lifted, and with the wrist right or wrong."""
     rows = []
-    for i, name in enumerate(bin_names()):
-        if name == "never":
-            inside = [t for t in chosen if onset_s(t) is None]
-        else:
-            low, high = EDGES_S[i], EDGES_S[i + 1]
-            inside = [t for t in chosen if onset_s(t) is not None and low <= onset_s(t) < high]
+    for name in BIN_NAMES:
+        inside = [t for t in chosen if onset_bin(t) == name]
         right = sum(bool(t["extra"]["wrist_right"]) for t in inside)
         rows.append(
             {
@@ -119,8 +125,9 @@ def figure(groups: dict[str, list[dict]], out, title: str) -> None:
                 ax.annotate(f"{r['wrong']}", (i, r["trials"]), ha="center", va="bottom", fontsize=7)
         share = sum(right) / max(len(chosen), 1)
         heading = f"{name}: wrist right {sum(right)}/{len(chosen)} ({share:.0%})"
-        if right_at_grip(chosen) != "–":
-            heading += f"\nat the first grip {right_at_grip(chosen)} of those gripped"
+        at_grip = right_at_grip(chosen)
+        if at_grip != "–":
+            heading += f"\nat the first grip {at_grip} of those gripped"
         ax.set_title(heading, fontsize=8)
         ax.set_xticks(x, [r["bin"] for r in rows], rotation=40, ha="right", fontsize=7)
     first = np.atleast_1d(axes)[0]
