@@ -176,6 +176,7 @@ def _cmd_reproduce(args) -> int:
         height_swap=args.height_swap,
         turn_lead_s=args.turn_lead,
         late_turn=args.late_turn,
+        hand_creep=args.hand_creep,
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,

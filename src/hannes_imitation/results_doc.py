@@ -416,6 +416,7 @@ def _design(plan: dict) -> str:
             ("perturb_wrist", "with the wrist disturbed once"),
             ("perturb_hand", "with the hand kept open after the expert closed it"),
             ("late_turn", "with P/S driven off its plan just before the arrival"),
+            ("hand_creep", "with the hand pushed partly closed during the approach"),
         )
         if plan.get(key)
     ]

@@ -17,6 +17,8 @@ tells the grasp. With `turn_lead_s` > 0 the expert turns P/S only about that lon
 user's arrival, where the palm camera shows which way (`expert.py`). With `late_turn` > 0 that
 share of the demos has P/S driven off its plan just before the arrival, and the expert closes
 only once the wrist is back on plan, so the store shows a late turn finished before closing.
+With `hand_creep` > 0 that share of the demos has the hand pushed a few units closed for a moment
+of the approach, so the store shows the expert's open hand where the encoder reads partly closed.
 """
 
 from __future__ import annotations
@@ -41,7 +43,14 @@ from .env import CONTROL_PERIOD_S, GraspSim, SuccessTail
 from .expert import ScriptedExpert
 from .height_swap import draw_swap_height, stretched
 from .objects import ObjectSpec, get_object, load_objects_file
-from .perturbation import HandDelay, LateWristTurn, WristPerturbation, WristWindow, executed
+from .perturbation import (
+    Disturbance,
+    HandCreep,
+    HandDelay,
+    LateWristTurn,
+    WristPerturbation,
+    executed,
+)
 
 HAND_PACKET_LAG_S = 0.004  # raw recordings: the hand packet arrives slightly before the frame
 MAX_TURN_LEAD_S = 5.0  # a longer lead is the turn at the reaction time for every approach
@@ -65,7 +74,7 @@ class Demo:
     raw_frames: list[np.ndarray] | None = None
     distance_to_grasp_m: np.ndarray | None = None  # (T,) privileged, for offline analysis
     camera_gravity: np.ndarray | None = None  # (T, 3) privileged, an auxiliary training target
-    perturbations: tuple[WristWindow | HandDelay, ...] = ()
+    perturbations: tuple[Disturbance, ...] = ()
     object_hue: float = 0.0  # turns of the hue circle the object's colours were given
     object_height_m: float | None = None  # the height a height swap gave the object
     ps_turn_from_s: float | None = None  # when a looking expert let itself turn P/S
@@ -117,6 +126,7 @@ def run_demo(
     height_swap: float = 0.0,
     turn_lead_s: float = 0.0,
     late_turn: float = 0.0,
+    hand_creep: float = 0.0,
 ) -> Demo:
     """One expert demonstration, recorded at the control rate. With probability `perturb_wrist`
     the wrist is disturbed once, with probability `perturb_hand` the hand is kept open for a
@@ -126,7 +136,9 @@ def run_demo(
     turn comes from seed + 5 and the height swap from seed + 6, so the scene, the expert and the
     perturbations are those of the demo with its own object (the plan follows its height).
     With probability `late_turn` P/S is also disturbed just before the arrival (from seed + 7),
-    and with `late_turn` > 0 the expert closes only once its wrist is back on plan."""
+    and with `late_turn` > 0 the expert closes only once its wrist is back on plan. With
+    probability `hand_creep` the hand is pushed partly closed during the approach (from
+    seed + 8)."""
     seed = episode_seed(base_seed, scenario, object_name, index)
     hue = np.random.default_rng(seed + 5).uniform(-1, 1) * object_hue_jitter
     objects = file_objects(objects_file)
@@ -156,6 +168,9 @@ def run_demo(
     late_rng = np.random.default_rng(seed + 7)
     if late_turn > 0 and late_rng.random() < late_turn:
         perturbations.append(LateWristTurn.draw(late_rng, arrival_s, ps_plan_deg))
+    creep_rng = np.random.default_rng(seed + 8)
+    if hand_creep > 0 and creep_rng.random() < hand_creep:
+        perturbations.append(HandCreep.draw(creep_rng, expert.reaction_s, arrival_s))
     images, encoders, actions, raw_frames, distances, gravity = [], [], [], [], [], []
     observation = sim.observe()
     tail = SuccessTail()
@@ -245,6 +260,7 @@ def collect(
     height_swap: float = 0.0,
     turn_lead_s: float = 0.0,
     late_turn: float = 0.0,
+    hand_creep: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
@@ -255,6 +271,7 @@ def collect(
         ("--perturb-hand", perturb_hand),
         ("--height-swap", height_swap),
         ("--late-turn", late_turn),
+        ("--hand-creep", hand_creep),
     ):
         if not 0.0 <= share <= 1.0:
             raise HannesError(f"{option} is a share of the demos, 0..1, got {share}")
@@ -284,6 +301,7 @@ def collect(
             height_swap,
             turn_lead_s,
             late_turn,
+            hand_creep,
         )
         for s in scenarios
         for o in objects

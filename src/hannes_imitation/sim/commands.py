@@ -31,6 +31,7 @@ def _cmd_collect(args) -> int:
         height_swap=args.height_swap,
         turn_lead_s=args.turn_lead,
         late_turn=args.late_turn,
+        hand_creep=args.hand_creep,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -171,6 +172,14 @@ def add_perturb_args(parser: argparse.ArgumentParser) -> None:
         metavar="SHARE",
         help="share of the demos (0..1) with P/S driven off its plan just before the user's "
         "arrival; the expert then closes only once the wrist is back on plan (default 0)",
+    )
+    parser.add_argument(
+        "--hand-creep",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of the demos (0..1) whose hand is pushed 5-15 units closed for a moment of "
+        "the approach, the expert's open hand recorded (default 0)",
     )
 
 

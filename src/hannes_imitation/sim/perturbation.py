@@ -19,6 +19,10 @@ command that brings the hand back on course.
 - `HandDelay`: the hand kept open for a while after the expert starts closing, so the store
   shows a closing command where the hand's encoder still reads open (the expert's command does
   not follow the encoder, and the policy should not either).
+- `HandCreep`: the other way round, the hand pushed a few units closed for a moment of the
+  approach, well before the expert closes, so the store shows an open command where the
+  encoder reads partly closed (a policy whose hand steps from its encoder creeps closed by
+  small errors that add up; these demonstrations show it opening back).
 """
 
 from __future__ import annotations
@@ -39,6 +43,9 @@ LATEST_END_BEFORE_ARRIVAL_S = 1.0  # the expert has a second left to correct bef
 HAND_DELAY_S = (0.2, 1.0)  # how long the hand stays open once the expert closes
 LATE_DURATION_S = (0.3, 0.6)  # a late disturbance turns P/S 27-54° off at full speed ...
 LATE_END_BEFORE_ARRIVAL_S = (0.1, 0.5)  # ... and ends this long before the user's arrival
+CREEP_UNITS = (5.0, 15.0)  # the hand is pushed this far closed (a closure onset passes 5) ...
+CREEP_DURATION_S = (0.3, 0.8)  # ... for this long ...
+CREEP_END_BEFORE_ARRIVAL_S = (0.6, 1.6)  # ... ending this long before the user's arrival
 
 
 def _ways_with_room(ps_plan_deg: float, duration_s: float) -> list[float]:
@@ -152,8 +159,47 @@ class HandDelay:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class HandCreep:
+    """The hand pushed to at least `units` closed from `start_s` for `duration_s`, while the
+    expert keeps it open."""
+
+    LABEL: ClassVar[str] = "hand_creep"
+
+    start_s: float
+    duration_s: float
+    units: float
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, earliest_s: float, arrival_s: float) -> HandCreep:
+        """A push of 5-15 units for 0.3-0.8 s, ending 0.6-1.6 s before the user's arrival (the
+        hand reopens at its motor's speed well before the expert closes), not before
+        `earliest_s` (the expert's reaction)."""
+        duration = float(rng.uniform(*CREEP_DURATION_S))
+        end_s = arrival_s - float(rng.uniform(*CREEP_END_BEFORE_ARRIVAL_S))
+        start_s = max(earliest_s, end_s - duration)
+        return cls(
+            start_s=start_s,
+            duration_s=max(0.0, end_s - start_s),
+            units=float(rng.uniform(*CREEP_UNITS)),
+        )
+
+    def executed(self, time_s: float, command: np.ndarray) -> np.ndarray:
+        """`command` with the hand at least `units` closed inside the window."""
+        if not in_disturbance(time_s, self.start_s, self.duration_s):
+            return command
+        return np.array([max(float(command[0]), self.units), *command[1:]])
+
+    def label(self) -> dict:
+        return asdict(self)
+
+
+#: every disturbance a demonstration can carry
+Disturbance = WristWindow | HandDelay | HandCreep
+
+
 def executed(
-    perturbations: Sequence[WristWindow | HandDelay], time_s: float, command: np.ndarray
+    perturbations: Sequence[Disturbance], time_s: float, command: np.ndarray
 ) -> np.ndarray:
     """The command the hand receives at `time_s` under all of a demonstration's disturbances."""
     for perturbation in perturbations:
