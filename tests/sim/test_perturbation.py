@@ -7,10 +7,14 @@ from hannes_imitation.device import WRIST_FE, WRIST_PS, WRIST_PS_RANGE_DEG
 from hannes_imitation.errors import HannesError
 from hannes_imitation.sim.collect import CONTROL_PERIOD_S, collect, run_demo
 from hannes_imitation.sim.perturbation import (
+    CREEP_DURATION_S,
+    CREEP_END_BEFORE_ARRIVAL_S,
+    CREEP_UNITS,
     FE_OFFSET_UNITS,
     HAND_DELAY_S,
     LATEST_END_BEFORE_ARRIVAL_S,
     WINDOW_S,
+    HandCreep,
     HandDelay,
     WristPerturbation,
 )
@@ -51,6 +55,44 @@ def test_the_hand_is_kept_open_until_the_release_only():
     assert delay.executed(3.5, command) is command
 
 
+def test_a_creep_ends_well_before_the_arrival_and_never_before_the_reaction():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        creep = HandCreep.draw(rng, earliest_s=0.3, arrival_s=3.0)
+        end_s = creep.start_s + creep.duration_s
+        assert creep.start_s >= 0.3 and creep.duration_s <= CREEP_DURATION_S[1]
+        assert 3.0 - CREEP_END_BEFORE_ARRIVAL_S[1] <= end_s <= 3.0 - CREEP_END_BEFORE_ARRIVAL_S[0]
+        assert CREEP_UNITS[0] <= creep.units <= CREEP_UNITS[1]
+    assert HandCreep.LABEL != HandDelay.LABEL
+
+
+def test_inside_the_creep_the_hand_receives_the_push_and_never_less_than_the_command():
+    creep = HandCreep(start_s=1.0, duration_s=0.5, units=10.0)
+    np.testing.assert_array_equal(creep.executed(1.2, np.array([0.0, 40.0, 30.0])), [10, 40, 30])
+    np.testing.assert_array_equal(creep.executed(1.2, np.array([20.0, 40.0, 0.0])), [20, 40, 0])
+    np.testing.assert_array_equal(creep.executed(1.6, np.array([0.0, 40.0, 0.0])), [0, 40, 0])
+
+
+def test_a_crept_demo_pairs_a_partly_closed_encoder_with_the_experts_open_hand():
+    scene = ("table", "013_apple", 0)
+    plain = run_demo(*scene, perturb_wrist=1.0, turn_lead_s=1.8)
+    crept = run_demo(*scene, perturb_wrist=1.0, turn_lead_s=1.8, hand_creep=1.0)
+    creep = crept.label()[HandCreep.LABEL]
+    # the same scene, person and wrist disturbance, and the expert's hand commands unchanged
+    np.testing.assert_array_equal(plain.images[0], crept.images[0])
+    assert crept.label()["wrist_perturbation"] == plain.label()["wrist_perturbation"]
+    np.testing.assert_array_equal(plain.actions[:, 0], crept.actions[:, 0])
+    time = np.arange(len(crept.actions)) * CONTROL_PERIOD_S
+    closing_s = time[np.flatnonzero(crept.actions[:, 0] > 0)[0]]
+    pushed = (crept.encoders[:, 0] > 5.0) & (time < closing_s)
+    assert pushed.sum() >= 3  # the encoder reads partly closed ...
+    assert np.all(crept.actions[pushed, 0] == 0.0)  # ... while the store keeps the open hand
+    window_end_s = creep["start_s"] + creep["duration_s"]
+    assert time[pushed].max() < window_end_s + 0.3  # and it reopens at the motor's speed
+    assert np.abs(crept.encoders[(time > window_end_s + 0.3) & (time < closing_s), 0]).max() < 2
+    assert crept.success and crept.sim_invalid is None
+
+
 def test_a_perturbed_demo_records_the_expert_and_executes_the_disturbance():
     demo = run_demo("table", "004_sugar_box", 0, perturb_wrist=1.0, perturb_hand=1.0)
     wrist, hand = demo.perturbations
@@ -80,3 +122,5 @@ def test_collect_refuses_a_share_outside_0_to_1(tmp_path):
         collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", perturb_wrist=1.5)
     with pytest.raises(HannesError, match="--perturb-hand"):
         collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", perturb_hand=-0.1)
+    with pytest.raises(HannesError, match="--hand-creep"):
+        collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", hand_creep=1.5)
