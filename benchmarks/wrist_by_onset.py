@@ -84,6 +84,17 @@ def binned(chosen: list[dict]) -> list[dict]:
     return rows
 
 
+def fell_back(chosen: list[dict]) -> str:
+    """How many of the trials whose hand closed had its set-point pass the closing threshold
+    and fall back before the final closure, and how long before it (a policy that reopens a
+    creeping hand does this)."""
+    closed = [t["extra"] for t in chosen if t["extra"]["final_close_s"] is not None]
+    gaps = [e["final_close_s"] - e["close_started_s"] for e in closed]
+    gaps = [gap for gap in gaps if gap > 0]
+    median = f", a median {np.median(gaps):.2f} s before it" if gaps else ""
+    return f"{len(gaps)} of {len(closed)} closed trials fell back before the final closure{median}"
+
+
 def table(groups: dict[str, list[dict]], scenario: str) -> str:
     lines = [
         f"The {scenario}'s trials by when the hand's final closure started against the user's "
@@ -108,6 +119,8 @@ def table(groups: dict[str, list[dict]], scenario: str) -> str:
             f"| {name} | all | {len(chosen)} | | **{right}** ({share:.1%}) | | "
             f"{right_at_grip(chosen)} |"
         )
+    lines += ["", "The set-point past the closing threshold and back to below it:", ""]
+    lines += [f"- {name}: {fell_back(chosen)}." for name, chosen in groups.items()]
     return "\n".join(lines) + "\n"
 
 
