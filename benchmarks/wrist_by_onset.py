@@ -67,9 +67,11 @@ def onset_bin(trial: dict) -> str:
 
 def binned(chosen: list[dict]) -> list[dict]:
     """Per onset bin: how many trials, lifted, and with the wrist right or wrong."""
+    by_bin = {name: [] for name in BIN_NAMES}
+    for trial in chosen:
+        by_bin[onset_bin(trial)].append(trial)
     rows = []
-    for name in BIN_NAMES:
-        inside = [t for t in chosen if onset_bin(t) == name]
+    for name, inside in by_bin.items():
         right = sum(bool(t["extra"]["wrist_right"]) for t in inside)
         rows.append(
             {
