@@ -177,6 +177,7 @@ def _cmd_reproduce(args) -> int:
         turn_lead_s=args.turn_lead,
         late_turn=args.late_turn,
         hand_creep=args.hand_creep,
+        turn_stall=args.turn_stall,
         random_shapes=args.random_shapes,
         shape_demos=args.shape_demos,
         printed_shapes=args.printed_shapes,

@@ -55,6 +55,9 @@ class Plan:
     # share of the demos whose hand is pushed partly closed during the approach, the expert
     # keeping it open (`sim/perturbation.HandCreep`)
     hand_creep: float = 0.0
+    # share of the demos whose P/S is held still just after the expert starts its turn, the
+    # expert turning on (`sim/perturbation.TurnStall`)
+    turn_stall: float = 0.0
     # random primitives (`sim/random_objects.py`) whose expert demos join the training store,
     # `shape_demos` per shape and scenario: more shapes than the paper's 15 to learn closing from
     random_shapes: int = 0
@@ -251,6 +254,7 @@ def _collection_options(plan: Plan) -> dict:
         "turn_lead_s": plan.turn_lead_s,
         "late_turn": plan.late_turn,
         "hand_creep": plan.hand_creep,
+        "turn_stall": plan.turn_stall,
     }
 
 

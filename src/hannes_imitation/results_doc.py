@@ -417,6 +417,7 @@ def _design(plan: dict) -> str:
             ("perturb_hand", "with the hand kept open after the expert closed it"),
             ("late_turn", "with P/S driven off its plan just before the arrival"),
             ("hand_creep", "with the hand pushed partly closed during the approach"),
+            ("turn_stall", "with P/S held still just after the expert started its turn"),
         )
         if plan.get(key)
     ]

@@ -163,10 +163,13 @@ def test_training_objects_that_an_evaluation_scores_are_refused_before_any_work(
     check_objects_files(replace(TINY, training_objects_file=str(extra), objects_file=str(user)))
 
 
-def test_the_results_page_names_the_late_turns_and_creeps_among_the_recovery_demonstrations():
-    plan = asdict(replace(Plan(), perturb_wrist=1.0, late_turn=0.5, hand_creep=0.25))
+def test_the_results_page_names_the_late_turns_creeps_and_stalls_among_the_recovery_demos():
+    plan = asdict(
+        replace(Plan(), perturb_wrist=1.0, late_turn=0.5, hand_creep=0.25, turn_stall=0.5)
+    )
     assert (
         "recovery demonstrations: 100 % with the wrist disturbed once, 50 % with P/S driven off "
         "its plan just before the arrival, 25 % with the hand pushed partly closed during the "
-        "approach" in results_doc._design(plan)
+        "approach, 50 % with P/S held still just after the expert started its turn"
+        in results_doc._design(plan)
     )

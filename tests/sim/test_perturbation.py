@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from hannes_imitation.data.ps_turn import received_ps_commands, turn_before_each_step
 from hannes_imitation.device import WRIST_FE, WRIST_PS, WRIST_PS_RANGE_DEG
 from hannes_imitation.errors import HannesError
 from hannes_imitation.sim.collect import CONTROL_PERIOD_S, collect, run_demo
@@ -13,9 +14,13 @@ from hannes_imitation.sim.perturbation import (
     FE_OFFSET_UNITS,
     HAND_DELAY_S,
     LATEST_END_BEFORE_ARRIVAL_S,
+    STALL_AFTER_TURN_S,
+    STALL_DURATION_S,
     WINDOW_S,
     HandCreep,
     HandDelay,
+    LateWristTurn,
+    TurnStall,
     WristPerturbation,
 )
 
@@ -93,6 +98,43 @@ def test_a_crept_demo_pairs_a_partly_closed_encoder_with_the_experts_open_hand()
     assert crept.success and crept.sim_invalid is None
 
 
+def test_a_stall_comes_just_after_the_expert_may_turn_and_holds_p_s_alone():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        stall = TurnStall.draw(rng, turn_from_s=1.5)
+        assert 1.5 + STALL_AFTER_TURN_S[0] <= stall.start_s <= 1.5 + STALL_AFTER_TURN_S[1]
+        assert STALL_DURATION_S[0] <= stall.duration_s <= STALL_DURATION_S[1]
+        assert stall.ps == 0.0 and stall.fe_offset == 0.0
+    assert len({TurnStall.LABEL, LateWristTurn.LABEL, WristPerturbation.LABEL}) == 3
+    hand, fe, ps = TurnStall(1.0, 0.3, 0.0, 0.0).executed(1.1, np.array([20.0, 40.0, 30.0]))
+    assert (hand, fe, ps) == (20.0, 40.0, 0.0)
+
+
+def test_a_stalled_demo_pairs_a_turn_left_short_with_the_experts_command_to_turn_on():
+    scene = ("handover", "035_power_drill", 0)
+    plain = run_demo(*scene, perturb_wrist=1.0, turn_lead_s=1.8)
+    stalled = run_demo(*scene, perturb_wrist=1.0, turn_lead_s=1.8, turn_stall=1.0)
+    label = stalled.label()
+    stall = label[TurnStall.LABEL]
+    # the same scene, person and early disturbance
+    np.testing.assert_array_equal(plain.images[0], stalled.images[0])
+    assert label["wrist_perturbation"] == plain.label()["wrist_perturbation"]
+    time = np.arange(len(stalled.actions)) * CONTROL_PERIOD_S
+    inside = (time >= stall["start_s"]) & (time < stall["start_s"] + stall["duration_s"])
+    # inside the stall the store keeps the expert turning, the dead-reckoned turn stands still
+    assert np.abs(stalled.actions[inside, 2]).max() == WRIST_PS.high
+    received = received_ps_commands(stalled.actions[:, 2], label)
+    assert np.all(received[inside] == 0.0)
+    turned = turn_before_each_step(received)
+    assert np.ptp(turned[np.flatnonzero(inside)[1:]]) == 0.0
+    # and the expert ends the same turn later, once the wrist is free again
+    last_turn_s = [time[np.flatnonzero(d.actions[:, 2])[-1]] for d in (plain, stalled)]
+    assert last_turn_s[1] > last_turn_s[0]
+    plain_turned = turn_before_each_step(received_ps_commands(plain.actions[:, 2], plain.label()))
+    assert turned[-1] == pytest.approx(plain_turned[-1], abs=12)  # to the same plan
+    assert stalled.success and stalled.sim_invalid is None
+
+
 def test_a_perturbed_demo_records_the_expert_and_executes_the_disturbance():
     demo = run_demo("table", "004_sugar_box", 0, perturb_wrist=1.0, perturb_hand=1.0)
     wrist, hand = demo.perturbations
@@ -124,3 +166,5 @@ def test_collect_refuses_a_share_outside_0_to_1(tmp_path):
         collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", perturb_hand=-0.1)
     with pytest.raises(HannesError, match="--hand-creep"):
         collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", hand_creep=1.5)
+    with pytest.raises(HannesError, match="--turn-stall"):
+        collect(["table"], ["013_apple"], 1, tmp_path / "s.zarr", turn_stall=-0.5)

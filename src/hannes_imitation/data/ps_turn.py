@@ -6,7 +6,7 @@ sums the commands it sends, and a store's episode gives the same sum from its re
 actions. Inside a recorded wrist disturbance (the label's `wrist_perturbation`, a recovery
 demonstration) the hand received the disturbance's velocity, not the recorded command, so the
 sum takes the disturbance's there: a turn the expert did not ask for shows in the input, and the
-recorded commands teach the way back.
+recorded commands teach the way back (and a stalled turn, received as 0, shows as one left short).
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ from .store import DatasetStore
 DISTURBANCE_LABEL = "wrist_perturbation"
 #: the label key of a late one, near the object (`sim/perturbation.LateWristTurn` writes it)
 LATE_DISTURBANCE_LABEL = "late_wrist_perturbation"
+#: the label key of a stall of the expert's own turn (`sim/perturbation.TurnStall` writes it)
+STALL_LABEL = "ps_stall"
 PS_ACTION_KEY = ACTION_KEYS[DOFS.index(WRIST_PS)]
 
 
@@ -36,7 +38,7 @@ def received_ps_commands(recorded: np.ndarray, label: dict) -> np.ndarray:
     label's disturbance windows (step t at t control periods) the disturbance's velocity."""
     received = np.asarray(recorded, dtype=np.float64).reshape(-1).copy()
     times = np.arange(len(received)) * CONTROL_PERIOD_S
-    for key in (DISTURBANCE_LABEL, LATE_DISTURBANCE_LABEL):
+    for key in (DISTURBANCE_LABEL, LATE_DISTURBANCE_LABEL, STALL_LABEL):
         if disturbance := label.get(key):
             window = in_disturbance(times, disturbance["start_s"], disturbance["duration_s"])
             received[window] = disturbance["ps"]

@@ -19,6 +19,8 @@ share of the demos has P/S driven off its plan just before the arrival, and the 
 only once the wrist is back on plan, so the store shows a late turn finished before closing.
 With `hand_creep` > 0 that share of the demos has the hand pushed a few units closed for a moment
 of the approach, so the store shows the expert's open hand where the encoder reads partly closed.
+With `turn_stall` > 0 that share of the demos has P/S held still just after the expert starts its
+turn, so the store shows a wrist stopped short of its plan and the expert turning on.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from .perturbation import (
     HandCreep,
     HandDelay,
     LateWristTurn,
+    TurnStall,
     WristPerturbation,
     executed,
 )
@@ -127,6 +130,7 @@ def run_demo(
     turn_lead_s: float = 0.0,
     late_turn: float = 0.0,
     hand_creep: float = 0.0,
+    turn_stall: float = 0.0,
 ) -> Demo:
     """One expert demonstration, recorded at the control rate. With probability `perturb_wrist`
     the wrist is disturbed once, with probability `perturb_hand` the hand is kept open for a
@@ -138,7 +142,8 @@ def run_demo(
     With probability `late_turn` P/S is also disturbed just before the arrival (from seed + 7),
     and with `late_turn` > 0 the expert closes only once its wrist is back on plan. With
     probability `hand_creep` the hand is pushed partly closed during the approach (from
-    seed + 8)."""
+    seed + 8), and with probability `turn_stall` P/S is held still just after the expert may
+    start its turn (from seed + 9)."""
     seed = episode_seed(base_seed, scenario, object_name, index)
     hue = np.random.default_rng(seed + 5).uniform(-1, 1) * object_hue_jitter
     objects = file_objects(objects_file)
@@ -171,6 +176,9 @@ def run_demo(
     creep_rng = np.random.default_rng(seed + 8)
     if hand_creep > 0 and creep_rng.random() < hand_creep:
         perturbations.append(HandCreep.draw(creep_rng, expert.reaction_s, arrival_s))
+    stall_rng = np.random.default_rng(seed + 9)
+    if turn_stall > 0 and stall_rng.random() < turn_stall:
+        perturbations.append(TurnStall.draw(stall_rng, expert.turn_from_s))
     images, encoders, actions, raw_frames, distances, gravity = [], [], [], [], [], []
     observation = sim.observe()
     tail = SuccessTail()
@@ -261,6 +269,7 @@ def collect(
     turn_lead_s: float = 0.0,
     late_turn: float = 0.0,
     hand_creep: float = 0.0,
+    turn_stall: float = 0.0,
     progress: bool = True,
 ) -> dict:
     """Collect the design scenarios x objects x episodes into a new store; returns a summary."""
@@ -272,6 +281,7 @@ def collect(
         ("--height-swap", height_swap),
         ("--late-turn", late_turn),
         ("--hand-creep", hand_creep),
+        ("--turn-stall", turn_stall),
     ):
         if not 0.0 <= share <= 1.0:
             raise HannesError(f"{option} is a share of the demos, 0..1, got {share}")
@@ -302,6 +312,7 @@ def collect(
             turn_lead_s,
             late_turn,
             hand_creep,
+            turn_stall,
         )
         for s in scenarios
         for o in objects

@@ -32,6 +32,7 @@ def _cmd_collect(args) -> int:
         turn_lead_s=args.turn_lead,
         late_turn=args.late_turn,
         hand_creep=args.hand_creep,
+        turn_stall=args.turn_stall,
     )
     for name in summary["failed"]:
         print(f"expert failed: {name}")
@@ -180,6 +181,14 @@ def add_perturb_args(parser: argparse.ArgumentParser) -> None:
         metavar="SHARE",
         help="share of the demos (0..1) whose hand is pushed 5-15 units closed for a moment of "
         "the approach, the expert's open hand recorded (default 0)",
+    )
+    parser.add_argument(
+        "--turn-stall",
+        type=float,
+        default=0.0,
+        metavar="SHARE",
+        help="share of the demos (0..1) whose P/S is held still for 0.2-0.6 s just after the "
+        "expert starts its turn, the expert's command to turn on recorded (default 0)",
     )
 
 

@@ -14,8 +14,11 @@ command that brings the hand back on course.
 - `LateWristTurn`: P/S alone driven off its plan just before the user's arrival, so the store
   shows a wrist still off its plan at the object and an expert that finishes the turn before
   it closes (the state a policy whose turn is slow reaches).
+- `TurnStall`: P/S held still for a moment just after the expert starts its turn, so the store
+  shows a wrist stopped short of its plan with the expert's command to go on turning (the state
+  a policy reaches when it stops its turn half-way).
 
-  Both are a `WristWindow`, each with its own `draw` of when the window comes.
+  All three are a `WristWindow`, each with its own `draw` of when the window comes.
 - `HandDelay`: the hand kept open for a while after the expert starts closing, so the store
   shows a closing command where the hand's encoder still reads open (the expert's command does
   not follow the encoder, and the policy should not either).
@@ -33,7 +36,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..data.ps_turn import DISTURBANCE_LABEL, LATE_DISTURBANCE_LABEL, in_disturbance
+from ..data.ps_turn import DISTURBANCE_LABEL, LATE_DISTURBANCE_LABEL, STALL_LABEL, in_disturbance
 from ..device import WRIST_FE, WRIST_PS, WRIST_PS_DEG_PER_S_PER_UNIT, WRIST_PS_RANGE_DEG
 from .expert import CLOSES_BEFORE_ARRIVAL_S
 
@@ -46,6 +49,8 @@ LATE_END_BEFORE_ARRIVAL_S = (0.1, 0.5)  # ... and ends this long before the user
 CREEP_UNITS = (5.0, 15.0)  # the hand is pushed this far closed (a closure onset passes 5) ...
 CREEP_DURATION_S = (0.3, 0.8)  # ... for this long ...
 CREEP_END_BEFORE_ARRIVAL_S = (0.6, 1.6)  # ... ending this long before the user's arrival
+STALL_AFTER_TURN_S = (0.05, 0.4)  # a stall starts this long after the expert may turn P/S ...
+STALL_DURATION_S = (0.2, 0.6)  # ... and holds P/S still for this long
 
 
 def _ways_with_room(ps_plan_deg: float, duration_s: float) -> list[float]:
@@ -131,6 +136,25 @@ class LateWristTurn(WristWindow):
             start_s=max(0.0, float(end_s - duration)),
             duration_s=duration,
             ps=float(rng.choice(_ways_with_room(ps_plan_deg, duration))),
+            fe_offset=0.0,
+        )
+
+
+@dataclass(frozen=True)
+class TurnStall(WristWindow):
+    """P/S held still for a moment of the expert's own turn, F/E left alone."""
+
+    LABEL: ClassVar[str] = STALL_LABEL
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator, turn_from_s: float) -> TurnStall:
+        """A stall of 0.2-0.6 s starting 0.05-0.4 s after `turn_from_s`, when the expert lets
+        itself turn P/S: 4-36° into a turn at full speed, or after a short turn has ended (a
+        wrist at rest, the expert's command 0)."""
+        return cls(
+            start_s=turn_from_s + float(rng.uniform(*STALL_AFTER_TURN_S)),
+            duration_s=float(rng.uniform(*STALL_DURATION_S)),
+            ps=0.0,
             fe_offset=0.0,
         )
 
