@@ -1,4 +1,6 @@
-"""docs/images/perturbation.png: a recovery demonstration of `hannes sim collect --perturb-*`.
+"""docs/images/perturbation.png: a recovery demonstration of `hannes sim collect --perturb-*`
+(with `--turn-stall`, docs/images/turn_stall.png: one of `--turn-stall`, the expert looking
+before it turns as in the recipe's `--turn-lead 1.8`).
 
 Top: palm frames before, during and after the wrist's disturbance. Bottom: the P/S command the
 hand executed against the one the store records (the expert's); the F/E encoder against the
@@ -7,6 +9,8 @@ shaded windows the wrist is driven off course and the hand is kept open; the rec
 are the expert's throughout, which is what the policy learns from.
 
     .venv/bin/python benchmarks/figure_perturbation.py --out docs/images/perturbation.png
+    .venv/bin/python benchmarks/figure_perturbation.py --turn-stall --scenario handover \
+        --object 035_power_drill --index 2 --out docs/images/turn_stall.png
 """
 
 from __future__ import annotations
@@ -22,9 +26,21 @@ import numpy as np
 
 from hannes_imitation.device import CONTROL_PERIOD_S
 from hannes_imitation.sim.collect import run_demo
-from hannes_imitation.sim.perturbation import executed
+from hannes_imitation.sim.perturbation import HandDelay, TurnStall, WristWindow, executed
 
 FRAME_OFFSETS_S = (-0.3, 0.0, 0.25, 0.5, 0.8, 1.2)  # palm frames around the window's start
+STALL_LEAD_S = 1.8  # the recipe's turn lead, for a stall demonstration
+
+
+def _described(perturbation) -> str:
+    if isinstance(perturbation, TurnStall):
+        return f"P/S held still {perturbation.duration_s:.2f} s"
+    if isinstance(perturbation, HandDelay):
+        return f"hand kept open {perturbation.delay_s:.2f} s"
+    return (
+        f"P/S {perturbation.ps:+.0f} and F/E {perturbation.fe_offset:+.1f} units for "
+        f"{perturbation.duration_s:.2f} s"
+    )
 
 
 def main() -> int:
@@ -32,11 +48,18 @@ def main() -> int:
     parser.add_argument("--scenario", default="table")
     parser.add_argument("--object", default="004_sugar_box")
     parser.add_argument("--index", type=int, default=0)
+    parser.add_argument("--turn-stall", action="store_true", help="a stall of the turn instead")
     parser.add_argument("--out", type=Path, default=Path("docs/images/perturbation.png"))
     args = parser.parse_args()
 
-    demo = run_demo(args.scenario, args.object, args.index, perturb_wrist=1.0, perturb_hand=1.0)
-    wrist, hand = demo.perturbations
+    scene = (args.scenario, args.object, args.index)
+    if args.turn_stall:
+        demo = run_demo(*scene, perturb_wrist=1.0, turn_lead_s=STALL_LEAD_S, turn_stall=1.0)
+    else:
+        demo = run_demo(*scene, perturb_wrist=1.0, perturb_hand=1.0)
+    windows = [p for p in demo.perturbations if isinstance(p, WristWindow)]
+    hand_delays = [p for p in demo.perturbations if isinstance(p, HandDelay)]
+    centre = windows[-1]  # the stall where there is one, else the wrist's disturbance
     time = np.arange(len(demo.actions)) * CONTROL_PERIOD_S
     sent = np.stack(
         [executed(demo.perturbations, t, a) for t, a in zip(time, demo.actions, strict=True)]
@@ -45,7 +68,7 @@ def main() -> int:
     figure = plt.figure(figsize=(13, 6.2))
     grid = figure.add_gridspec(2, len(FRAME_OFFSETS_S), height_ratios=[1, 1.3])
     for column, offset in enumerate(FRAME_OFFSETS_S):
-        step = int(np.clip(round((wrist.start_s + offset) / CONTROL_PERIOD_S), 0, len(time) - 1))
+        step = int(np.clip(round((centre.start_s + offset) / CONTROL_PERIOD_S), 0, len(time) - 1))
         axis = figure.add_subplot(grid[0, column])
         axis.imshow(demo.images[step])
         axis.set_title(f"{time[step]:.2f} s", fontsize=9)
@@ -58,18 +81,22 @@ def main() -> int:
     fe_axis.plot(time, demo.actions[:, 1], ls="--", label="recorded (expert)")
     fe_axis.set(xlabel="time (s)", ylabel="F/E (units)", title="wrist F/E")
     for axis in (ps_axis, fe_axis):
-        axis.axvspan(wrist.start_s, wrist.start_s + wrist.duration_s, color="orange", alpha=0.25)
+        for window in windows:
+            axis.axvspan(
+                window.start_s, window.start_s + window.duration_s, color="orange", alpha=0.25
+            )
     hand_axis.plot(time, sent[:, 0], label="executed")
     hand_axis.plot(time, demo.actions[:, 0], ls="--", label="recorded (expert)")
     hand_axis.plot(time, demo.encoders[:, 0], label="encoder", alpha=0.7)
-    hand_axis.axvspan(hand.release_s - hand.delay_s, hand.release_s, color="orange", alpha=0.25)
+    for hand in hand_delays:
+        hand_axis.axvspan(hand.release_s - hand.delay_s, hand.release_s, color="orange", alpha=0.25)
     hand_axis.set(xlabel="time (s)", ylabel="hand (units, 0 = open)", title="hand")
     for axis in (ps_axis, fe_axis, hand_axis):
         axis.legend(fontsize=8)
     figure.suptitle(
-        f"{args.scenario} {args.object} #{args.index}: P/S {wrist.ps:+.0f} and F/E "
-        f"{wrist.fe_offset:+.1f} units for {wrist.duration_s:.2f} s, hand kept open "
-        f"{hand.delay_s:.2f} s (shaded); expert {'succeeded' if demo.success else 'failed'}",
+        f"{args.scenario} {args.object} #{args.index}: "
+        f"{', '.join(map(_described, demo.perturbations))} (shaded); "
+        f"expert {'succeeded' if demo.success else 'failed'}",
         fontsize=10,
     )
     figure.tight_layout()
