@@ -38,7 +38,6 @@ class Turn:
 
     time_s: np.ndarray  # from the user's arrival
     share: np.ndarray  # turn done / turn needed
-    needed_deg: float
     onset_s: float | None  # the final closure's onset, from the arrival
     wrist_right: bool
     rested_short: bool  # at rest for REST_S with over TOLERANCE_DEG left, before the onset
@@ -51,13 +50,18 @@ def _rests(time_s: np.ndarray, turned: np.ndarray) -> np.ndarray:
     return (np.abs(turned - earlier) < REST_DEG) & (time_s - REST_S >= time_s[0])
 
 
+def needed_deg(trial: dict) -> float:
+    """The turn the trial's plan needs: its angle minus the start's."""
+    return trial["extra"]["ps_plan_deg"] - trial["extra"]["ps_start_deg"]
+
+
 def turn_of(folder: Path, trial: dict) -> Turn:
     extra = trial["extra"]
     name = f"{trial['scenario']}_{trial['object_name']}_{trial['index']:03d}"
     group = zarr.open_group(str(folder / "trials.zarr" / name), mode="r")
     time_s = group["time"][:] - extra["arrival_s"]
     turned = group["ps_turn_deg"][:]
-    needed = extra["ps_plan_deg"] - extra["ps_start_deg"]
+    needed = needed_deg(trial)
     onset = None if extra["final_close_s"] is None else extra["final_close_s"] - extra["arrival_s"]
     before = time_s < (np.inf if onset is None else onset)
     left = np.abs(needed - turned)
@@ -67,7 +71,7 @@ def turn_of(folder: Path, trial: dict) -> Turn:
     rested = len(short_rests) > 0
     after = np.arange(len(left)) >= (short_rests[0] if rested else len(left))
     resumed = bool(np.any((left <= TOLERANCE_DEG) & after & before))
-    return Turn(time_s, turned / needed, needed, onset, bool(extra["wrist_right"]), rested, resumed)
+    return Turn(time_s, turned / needed, onset, bool(extra["wrist_right"]), rested, resumed)
 
 
 def turns(folder: str, scenario: str) -> list[Turn]:
@@ -75,12 +79,7 @@ def turns(folder: str, scenario: str) -> list[Turn]:
     folder = Path(folder)
     results = json.loads((folder / "results.json").read_text())["trials"]
     chosen = [t for t in results if t["scenario"] == scenario]
-    needing = [
-        t
-        for t in chosen
-        if abs(t["extra"]["ps_plan_deg"] - t["extra"]["ps_start_deg"]) >= TOLERANCE_DEG
-    ]
-    return [turn_of(folder, t) for t in needing]
+    return [turn_of(folder, t) for t in chosen if abs(needed_deg(t)) >= TOLERANCE_DEG]
 
 
 def _done_at_onset(turn: Turn) -> float | None:
